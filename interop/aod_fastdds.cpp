@@ -5,8 +5,9 @@
 // IDL that bilinear_aod.graph.idl generates from the .msg files; nothing here declares them.
 //
 //   aod_fastdds sub [--topics image,next_view,...] [--count N] [--timeout S]
-//       Subscribe and print one JSON line per sample (topic, sizes, key fields, a CRC-32 of
-//       image data), plus {"event": ...} lines for ready, matched and done.
+//       Subscribe and print one JSON line per sample, {"topic", "type", "msg": {fields}}
+//       (image data as data_size and data_crc32, zlib's CRC-32), plus {"event": ...} lines
+//       for ready, matched and done.
 //   aod_fastdds pub-view-request --scene S --index I [--episode E] [--step K] [--count N]
 //       Publish ViewRequest samples on <namespace>/view_request once a reader has matched.
 //
@@ -429,10 +430,9 @@ public:
       if (!info.valid_data) {
         continue;
       }
-      Json j;
-      j.str("topic", topic_).str("type", type_);
-      fields(j, msg);
-      j.emit();
+      Json m;
+      fields(m, msg);
+      Json().str("topic", topic_).str("type", type_).raw("msg", m.text()).emit();
       done_.sample();
     }
   }
@@ -592,11 +592,10 @@ int run_pub_view_request(const Options & o)
       msg.scene_id(o.scene);
       msg.index(o.index);
       writer->write(&msg);
-      Json j;
-      j.str("event", "published").str("topic", name).str("type",
-        "bilinear_aod_interfaces/msg/ViewRequest");
-      fields(j, msg);
-      j.emit();
+      Json m;
+      fields(m, msg);
+      Json().str("event", "published").str("topic", name)
+      .str("type", "bilinear_aod_interfaces/msg/ViewRequest").raw("msg", m.text()).emit();
     }
     if (writer->wait_for_acknowledgments(eprosima::fastrtps::Duration_t(10, 0)) !=
       ReturnCode_t::RETCODE_OK)

@@ -285,8 +285,8 @@ def encode(msg: Any, typename: str) -> bytes:
 def decode(payload: bytes | memoryview, typename: str) -> Any:
     """Deserialise a payload into a message object.
 
-    Primitive arrays come back as numpy arrays viewing ``payload`` (no copy; read-only when
-    ``payload`` is ``bytes``).
+    Primitive arrays come back as numpy arrays viewing one copy of ``payload`` (one memcpy,
+    never element by element; read-only when ``payload`` is ``bytes``).
 
     :param payload: an XCDR1 payload with its header (up to 3 bytes of padding allowed).
     :param typename: the full type name it was written as.
