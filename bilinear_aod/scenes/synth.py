@@ -1,0 +1,582 @@
+"""A synthetic T-LESS-like dataset in the BOP layout, generated from a seed.
+
+T-LESS cannot be downloaded everywhere, so the project ships a generator for scenes of the
+same kind: texture-less grey objects (boxes, cylinders and composites of them) in clutter on a
+round table, seen from the 504 T-LESS viewpoints (7 elevations, 15..75 degrees, x 72 azimuths,
+5 degrees apart), rendered by :mod:`bilinear_aod.scenes.render` with depth, visible masks and
+the BOP annotations computed from the render. The loader reads these folders and real T-LESS
+the same way.
+
+What makes the task real. Every scene holds the three target objects (ids 1, 2, 3; the MAP
+target is id 1). Each target has an *open side*: a sector of azimuths from which it is in
+plain view; panels stand around it on the other sides, and over some targets a canopy (a plate
+on a pillar) hides it from high elevations. From most views a target is occluded, often
+peeking past a panel's edge, which tells which way to move. Each layout is drawn, checked at a
+low resolution for how often each target can be identified, and drawn again until every target
+is identifiable from a fraction of the 126 grid views inside
+:attr:`SynthConfig.identifiable_range`; the statistics of the final scenes are reported by
+``bilinear-aod scenes info``.
+
+Same seed, same bytes: every scene draws from its own generator seeded by
+``(seed, scene number)``, so the result does not depend on the number of worker processes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from functools import cache
+import json
+import math
+import os
+from pathlib import Path
+import shutil
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from bilinear_aod.detection import DetectorConfig, DetectorStub
+from bilinear_aod.scenes.errors import SceneError
+from bilinear_aod.scenes.grid import AZIMUTH_STEP_DEG, ELEVATIONS_DEG, N_AZIMUTHS
+from bilinear_aod.scenes.render import Camera, Look, Primitive, SceneObject, look_at_camera, render
+
+__all__ = ['OBJECT_LIBRARY', 'SynthConfig', 'generate_dataset', 'layout_scene']
+
+SOURCE_AZIMUTH_STEP_DEG = 5.0
+"""Azimuth spacing of the generated images, as in T-LESS."""
+SPLIT_DIR = 'test_primesense'
+"""Name of the split folder the scenes are written into, as in T-LESS."""
+GENERATOR_VERSION = 1
+"""Bumped whenever the same seed would give different bytes."""
+
+# Local parts per object id: (kind, x, y, z0, z1, sx, sy, yaw) in mm, model origin on the table.
+_Part = tuple[str, float, float, float, float, float, float, float]
+OBJECT_LIBRARY: dict[int, tuple[str, tuple[_Part, ...], float]] = {
+    1: (
+        'connector (target)',
+        (('cylinder', 0, 0, 0, 44, 19, 0, 0), ('box', 0, 0, 44, 56, 23, 8, 0)),
+        0.74,
+    ),
+    2: (
+        'block with knob (target)',
+        (('box', 0, 0, 0, 36, 21, 14, 0), ('cylinder', 6, 0, 36, 50, 8, 0, 0)),
+        0.70,
+    ),
+    3: (
+        'step block (target)',
+        (('box', 0, 0, 0, 18, 28, 15, 0), ('box', 12, 0, 18, 42, 14, 15, 0)),
+        0.72,
+    ),
+    4: ('square box', (('box', 0, 0, 0, 30, 24, 24, 0),), 0.62),
+    5: ('long box', (('box', 0, 0, 0, 24, 36, 12, 0),), 0.66),
+    6: ('drum', (('cylinder', 0, 0, 0, 34, 24, 0, 0),), 0.6),
+    7: ('post', (('cylinder', 0, 0, 0, 62, 13, 0, 0),), 0.68),
+    8: (
+        'plate with stud',
+        (('box', 0, 0, 0, 14, 30, 20, 0), ('cylinder', 0, 0, 14, 44, 11, 0, 0)),
+        0.64,
+    ),
+    9: ('tower', (('box', 0, 0, 0, 66, 17, 17, 0),), 0.58),
+    10: (
+        'angle',
+        (('box', 0, 0, 0, 20, 30, 9, 0), ('box', -21, 14, 0, 20, 9, 23, 0)),
+        0.63,
+    ),
+    11: ('panel', (('box', 0, 0, 0, 112, 50, 7, 0),), 0.55),
+    12: ('low panel', (('box', 0, 0, 0, 86, 38, 8, 0),), 0.57),
+    14: ('narrow panel', (('box', 0, 0, 0, 104, 28, 7, 0),), 0.56),
+    13: (
+        'canopy',
+        (('cylinder', -40, 0, 0, 80, 6, 0, 0), ('box', 0, 0, 80, 88, 32, 28, 0)),
+        0.52,
+    ),
+}
+"""The object models: id -> (name, parts, grey level). Ids 1-3 are the targets."""
+
+TARGET_IDS: tuple[int, ...] = (1, 2, 3)
+_DISTRACTOR_IDS: tuple[int, ...] = (4, 5, 6, 7, 8, 9, 10)
+_PANEL_IDS: tuple[int, ...] = (11, 12, 14)
+"""Panels, widest first."""
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """Settings of the synthetic dataset (defaults: 20 scenes, 15 seen and 5 unseen)."""
+
+    n_scenes: int = 20
+    """Number of scenes."""
+    seed: int = 0
+    """Master seed: the same seed gives the same bytes."""
+    image_size: int = 128
+    """Side of the square images, pixels."""
+    n_seen: int = 15
+    """Scenes in the seen (training) split; the rest are unseen."""
+    camera_distance_mm: float = 620.0
+    """Distance from the camera to the point it looks at."""
+    look_at_height_mm: float = 20.0
+    """Height above the table of the point every camera looks at (the table centre)."""
+    fov_deg: float = 30.0
+    """Horizontal field of view."""
+    target_ring_mm: tuple[float, float] = (75.0, 110.0)
+    """Range of the targets' distances from the table centre."""
+    open_sector_deg: tuple[float, float] = (80.0, 170.0)
+    """Range of the width of each target's open side, degrees of azimuth."""
+    panel_distance_mm: tuple[float, float] = (52.0, 64.0)
+    """Range of the distance from a target to the panels around it."""
+    canopy_probability: float = 0.5
+    """Chance that a target stands under a canopy."""
+    n_distractors: tuple[int, int] = (3, 6)
+    """Range (inclusive) of the number of other objects in the clutter."""
+    identifiable_range: tuple[float, float] = (0.06, 0.22)
+    """Accepted fraction of grid views from which each target is identified."""
+    check_size: int = 64
+    """Image side of the low-resolution renders that check a layout."""
+    max_attempts: int = 400
+    """Layouts drawn per scene before giving up."""
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    """Detector whose verdicts the layout check uses."""
+    look: Look = field(default_factory=Look)
+    """Lighting and table."""
+
+    def __post_init__(self) -> None:
+        if self.n_scenes < 1:
+            raise ValueError(f'n_scenes must be >= 1, got {self.n_scenes}')
+        if not 0 <= self.n_seen <= self.n_scenes:
+            raise ValueError(f'n_seen must be in 0..n_scenes, got {self.n_seen}')
+        if self.image_size < 16:
+            raise ValueError(f'image_size must be >= 16, got {self.image_size}')
+        lo, hi = self.identifiable_range
+        if not 0.0 <= lo < hi <= 1.0:
+            raise ValueError(f'identifiable_range must be 0 <= lo < hi <= 1, got {lo}, {hi}')
+
+
+class SynthError(SceneError):
+    """The generator could not make a scene that meets its checks."""
+
+
+def scene_id(number: int) -> str:
+    """BOP scene folder name of scene ``number`` (1-based): ``000001``."""
+    return f'{number:06d}'
+
+
+def _place(obj_id: int, x: float, y: float, yaw: float) -> SceneObject:
+    name, parts, albedo = OBJECT_LIBRARY[obj_id]
+    c, s = math.cos(yaw), math.sin(yaw)
+    world = tuple(
+        Primitive(
+            kind=k,
+            x=x + c * px - s * py,
+            y=y + s * px + c * py,
+            z0=z0,
+            z1=z1,
+            sx=sx,
+            sy=sy,
+            yaw=yaw + pyaw,
+        )
+        for (k, px, py, z0, z1, sx, sy, pyaw) in parts
+    )
+    return SceneObject(obj_id=obj_id, parts=world, albedo=albedo, x=x, y=y, yaw=yaw)
+
+
+def _rect_axes(p: Primitive) -> tuple[np.ndarray, np.ndarray]:
+    c, s = math.cos(p.yaw), math.sin(p.yaw)
+    return np.array([c, s]), np.array([-s, c])
+
+
+def _parts_overlap(a: Primitive, b: Primitive, gap: float) -> bool:
+    """Whether two parts come closer than ``gap`` on the table, where their heights overlap."""
+    if a.z1 <= b.z0 or b.z1 <= a.z0:
+        return False
+    if a.kind == 'cylinder' and b.kind == 'cylinder':
+        return math.hypot(a.x - b.x, a.y - b.y) < a.sx + b.sx + gap
+    if a.kind == 'cylinder' or b.kind == 'cylinder':
+        box, cyl = (b, a) if a.kind == 'cylinder' else (a, b)
+        ux, uy = _rect_axes(box)
+        d = np.array([cyl.x - box.x, cyl.y - box.y])
+        local = np.array([d @ ux, d @ uy])
+        nearest = np.clip(local, [-box.sx, -box.sy], [box.sx, box.sy])
+        return float(np.linalg.norm(local - nearest)) < cyl.sx + gap
+    # Two oriented rectangles: separating axis test on the four edge normals.
+    d = np.array([b.x - a.x, b.y - a.y])
+    axes_a, axes_b = _rect_axes(a), _rect_axes(b)
+    for axis in (*axes_a, *axes_b):
+        ra = a.sx * abs(axis @ axes_a[0]) + a.sy * abs(axis @ axes_a[1])
+        rb = b.sx * abs(axis @ axes_b[0]) + b.sy * abs(axis @ axes_b[1])
+        if abs(d @ axis) >= ra + rb + gap:
+            return False
+    return True
+
+
+def _overlaps(obj: SceneObject, others: list[SceneObject], gap: float = 4.0) -> bool:
+    return any(
+        _parts_overlap(p, q, gap) for other in others for p in obj.parts for q in other.parts
+    )
+
+
+def _target_group(
+    rng: np.random.Generator, cfg: SynthConfig, target: int, tx: float, ty: float
+) -> list[SceneObject] | None:
+    """A target with the panels around its closed side and maybe a canopy over it."""
+    group = [_place(target, tx, ty, rng.uniform(0, 2 * math.pi))]
+    open_center = rng.uniform(0, 2 * math.pi)
+    open_width = math.radians(rng.uniform(*cfg.open_sector_deg))
+    closed = 2 * math.pi - open_width
+    n_panels = max(1, math.ceil(closed / math.radians(100)))
+    for j in range(n_panels):
+        psi = open_center + open_width / 2 + closed * (j + 0.5) / n_panels
+        psi += rng.uniform(-0.05, 0.05)
+        dist = rng.uniform(*cfg.panel_distance_mm)
+        # The widest panel that leaves a gap to its neighbours; through the gaps the target
+        # peeks out.
+        room = dist * math.tan(closed / n_panels / 2) - 6.0
+        fitting = [p for p in _PANEL_IDS if OBJECT_LIBRARY[p][1][0][5] <= room]
+        if not fitting:
+            return None
+        panel = fitting[0] if rng.random() < 0.7 or len(fitting) == 1 else fitting[1]
+        group.append(
+            _place(panel, tx + dist * math.cos(psi), ty + dist * math.sin(psi), psi + math.pi / 2)
+        )
+    if rng.random() < cfg.canopy_probability:
+        # The pillar stands on the closed side; the plate hangs over the target.
+        psi = open_center + math.pi + rng.uniform(-0.4, 0.4)
+        group.append(_place(13, tx, ty, psi + math.pi))
+    return group
+
+
+def layout_scene(
+    rng: np.random.Generator, cfg: SynthConfig, sid: str, tries: int = 40
+) -> list[SceneObject] | None:
+    """Draw the targets with their panels and canopies.
+
+    Each target's group is drawn until the target is identifiable from a fraction of the
+    grid views inside the accepted range (given the groups placed before it); the finished
+    layout is checked once more, since later objects can hide it further.
+
+    :param rng: the scene's generator.
+    :param cfg: settings.
+    :param sid: scene id (seeds the detector noise of the checks).
+    :param tries: draws per target group.
+    :return: the target groups, or ``None`` when a group could not be placed.
+    """
+    lo, hi = cfg.identifiable_range
+    placed: list[SceneObject] = []
+    base = rng.uniform(0, 2 * math.pi)
+    for k, target in enumerate(TARGET_IDS):
+        for _ in range(tries):
+            ang = base + k * 2 * math.pi / len(TARGET_IDS) + rng.uniform(-0.3, 0.3)
+            radius = rng.uniform(*cfg.target_ring_mm)
+            group = _target_group(rng, cfg, target, radius * math.cos(ang), radius * math.sin(ang))
+            if group is None or any(
+                _overlaps(obj, placed + group[:i]) for i, obj in enumerate(group)
+            ):
+                continue
+            frac = identifiable_fractions(placed + group, cfg, sid, targets=(target,))[target]
+            if lo <= frac <= hi + 0.05:
+                placed.extend(group)
+                break
+        else:
+            return None
+    return placed
+
+
+def add_clutter(
+    rng: np.random.Generator, cfg: SynthConfig, targets: list[SceneObject]
+) -> list[SceneObject]:
+    """Scatter the other objects of the library around the target groups.
+
+    :param rng: the scene's generator.
+    :param cfg: settings.
+    :param targets: the target groups from :func:`layout_scene`.
+    :return: all objects, targets first.
+    """
+    placed = list(targets)
+    n = int(rng.integers(cfg.n_distractors[0], cfg.n_distractors[1] + 1))
+    for _ in range(n):
+        for _try in range(30):
+            obj_id = int(rng.choice(_DISTRACTOR_IDS))
+            r = 170.0 * math.sqrt(rng.uniform(0.05, 1.0))
+            a = rng.uniform(0, 2 * math.pi)
+            cand = _place(obj_id, r * math.cos(a), r * math.sin(a), rng.uniform(0, 2 * math.pi))
+            if not _overlaps(cand, placed):
+                placed.append(cand)
+                break
+    return placed
+
+
+@cache
+def _cameras(cfg: SynthConfig, size: int) -> list[tuple[float, float, Camera]]:
+    cams = []
+    for elev in ELEVATIONS_DEG:
+        for k in range(int(360 / SOURCE_AZIMUTH_STEP_DEG)):
+            az = k * SOURCE_AZIMUTH_STEP_DEG
+            cam = look_at_camera(
+                elev,
+                az,
+                cfg.camera_distance_mm,
+                (0.0, 0.0, cfg.look_at_height_mm),
+                size,
+                cfg.fov_deg,
+            )
+            cams.append((elev, az, cam))
+    return cams
+
+
+@cache
+def _grid_cameras(cfg: SynthConfig, size: int) -> list[Camera]:
+    step = round(AZIMUTH_STEP_DEG / SOURCE_AZIMUTH_STEP_DEG)
+    per_ring = int(360 / SOURCE_AZIMUTH_STEP_DEG)
+    cams = _cameras(cfg, size)
+    return [
+        cams[r * per_ring + c * step][2]
+        for r in range(len(ELEVATIONS_DEG))
+        for c in range(N_AZIMUTHS)
+    ]
+
+
+def identifiable_fractions(
+    objects: list[SceneObject],
+    cfg: SynthConfig,
+    sid: str,
+    size: int | None = None,
+    targets: tuple[int, ...] = TARGET_IDS,
+) -> dict[int, float]:
+    """Fraction of the 126 grid views from which each target is identified.
+
+    :param objects: the layout.
+    :param cfg: settings (detector, camera).
+    :param sid: scene id (seeds the detector noise).
+    :param size: render size (``cfg.check_size`` by default).
+    :param targets: the targets to check.
+    :return: target id -> fraction.
+    """
+    size = size or cfg.check_size
+    det = DetectorStub(cfg.detector)
+    hits = {t: 0 for t in targets}
+    only = [i for i, o in enumerate(objects) if o.obj_id in hits]
+    cams = _grid_cameras(cfg, size)
+    for index, cam in enumerate(cams):
+        view = render(objects, cam, cfg.look, shade=False, only=only)
+        frac = view.visib_fract()
+        for i, obj in enumerate(objects):
+            if obj.obj_id in hits:
+                area = view.visible_count[i] / (size * size)
+                if (
+                    det.score(sid, index, obj.obj_id, float(frac[i]), float(area))
+                    >= det.config.threshold
+                ):
+                    hits[obj.obj_id] += 1
+    return {t: h / len(cams) for t, h in hits.items()}
+
+
+def _accept(objects: list[SceneObject], cfg: SynthConfig, sid: str) -> bool:
+    # At full resolution: the low-resolution checks of the groups only approximate it.
+    lo, hi = cfg.identifiable_range
+    fracs = identifiable_fractions(objects, cfg, sid, size=cfg.image_size)
+    return all(lo <= f <= hi for f in fracs.values())
+
+
+def _rot(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _fmt(values: np.ndarray, digits: int) -> list[float]:
+    return [round(float(v), digits) + 0.0 for v in np.asarray(values).ravel()]
+
+
+def _write_scene(folder: Path, objects: list[SceneObject], cfg: SynthConfig, number: int) -> None:
+    """Render all 504 views of a layout and write the BOP scene folder."""
+    for sub in ('rgb', 'depth', 'mask_visib'):
+        (folder / sub).mkdir(parents=True, exist_ok=True)
+    noise = np.random.default_rng(np.random.SeedSequence([cfg.seed, number, 1]))
+    depth_scale = 0.1
+    cams, gts, infos = {}, {}, {}
+    for image_id, (elev, _az, cam) in enumerate(_cameras(cfg, cfg.image_size)):
+        view = render(objects, cam, cfg.look, rng=noise)
+        name = f'{image_id:06d}'
+        cv2.imwrite(str(folder / 'rgb' / f'{name}.png'), cv2.cvtColor(view.rgb, cv2.COLOR_RGB2BGR))
+        depth = np.clip(np.rint(view.depth / depth_scale), 0, 65535).astype(np.uint16)
+        cv2.imwrite(str(folder / 'depth' / f'{name}.png'), depth)
+        cams[str(image_id)] = {
+            'cam_K': _fmt(cam.K, 6),
+            'cam_R_w2c': _fmt(cam.R_w2c, 8),
+            'cam_t_w2c': _fmt(cam.t_w2c, 4),
+            'depth_scale': depth_scale,
+            'elev': int(elev),
+            'mode': 0,
+        }
+        frac = view.visib_fract()
+        gt, info = [], []
+        for inst, obj in enumerate(objects):
+            R_m2c = cam.R_w2c @ _rot(obj.yaw)
+            t_m2c = cam.R_w2c @ np.array([obj.x, obj.y, 0.0]) + cam.t_w2c
+            gt.append(
+                {'cam_R_m2c': _fmt(R_m2c, 8), 'cam_t_m2c': _fmt(t_m2c, 4), 'obj_id': obj.obj_id}
+            )
+            mask = view.label == inst
+            ys, xs = np.nonzero(mask)
+            bbox = (
+                [
+                    int(xs.min()),
+                    int(ys.min()),
+                    int(xs.max() - xs.min() + 1),
+                    int(ys.max() - ys.min() + 1),
+                ]
+                if xs.size
+                else [-1, -1, -1, -1]
+            )
+            info.append(
+                {
+                    'bbox_visib': bbox,
+                    'px_count_all': int(view.full_count[inst]),
+                    'px_count_valid': int(view.full_count[inst]),
+                    'px_count_visib': int(view.visible_count[inst]),
+                    'visib_fract': round(float(frac[inst]), 6),
+                }
+            )
+            if xs.size:  # no file for an instance with no visible pixel (the loader knows)
+                cv2.imwrite(
+                    str(folder / 'mask_visib' / f'{name}_{inst:06d}.png'),
+                    mask.astype(np.uint8) * 255,
+                )
+        gts[str(image_id)] = gt
+        infos[str(image_id)] = info
+    for fname, data in (
+        ('scene_camera.json', cams),
+        ('scene_gt.json', gts),
+        ('scene_gt_info.json', infos),
+    ):
+        (folder / fname).write_text(_dump_per_image(data))
+
+
+def _dump_per_image(data: dict[str, object]) -> str:
+    """JSON with one line per image id, sorted by id: compact and still diffable."""
+    lines = [
+        f'  {json.dumps(k)}: {json.dumps(v, sort_keys=True, separators=(",", ":"))}'
+        for k, v in sorted(data.items(), key=lambda kv: int(kv[0]))
+    ]
+    return '{\n' + ',\n'.join(lines) + '\n}\n'
+
+
+def _make_scene(args: tuple[SynthConfig, int, str]) -> dict[str, object]:
+    cfg, number, out = args
+    os.environ.setdefault('OMP_NUM_THREADS', '1')
+    sid = scene_id(number)
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, number]))
+    attempt = 0
+    while attempt < cfg.max_attempts:
+        attempt += 1
+        groups = layout_scene(rng, cfg, sid)
+        if groups is None:
+            continue
+        objects = next(
+            (o for o in (add_clutter(rng, cfg, groups) for _ in range(4)) if _accept(o, cfg, sid)),
+            None,
+        )
+        if objects is not None:
+            break
+    else:
+        raise SynthError(
+            f'scene {sid}: no layout met identifiable_range {cfg.identifiable_range} in '
+            f'{cfg.max_attempts} draws; widen the range or raise max_attempts'
+        )
+    folder = Path(out) / SPLIT_DIR / sid
+    if folder.exists():
+        shutil.rmtree(folder)
+    _write_scene(folder, objects, cfg, number)
+    return {'scene_id': sid, 'attempts': attempt, 'objects': [o.obj_id for o in objects]}
+
+
+def _models_info() -> dict[str, dict[str, float]]:
+    info = {}
+    for obj_id in OBJECT_LIBRARY:
+        pts = np.concatenate([p.corners for p in _place(obj_id, 0.0, 0.0, 0.0).parts])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        diam = float(np.max(np.linalg.norm(pts[:, None] - pts[None], axis=-1)))
+        info[str(obj_id)] = {
+            'diameter': round(diam, 3),
+            'min_x': round(float(lo[0]), 3),
+            'min_y': round(float(lo[1]), 3),
+            'min_z': round(float(lo[2]), 3),
+            'size_x': round(float(hi[0] - lo[0]), 3),
+            'size_y': round(float(hi[1] - lo[1]), 3),
+            'size_z': round(float(hi[2] - lo[2]), 3),
+        }
+    return info
+
+
+def generate_dataset(
+    out: str | Path,
+    cfg: SynthConfig | None = None,
+    jobs: int | None = None,
+    progress: bool = True,
+    on_scene: Callable[[dict[str, object]], None] | None = None,
+) -> Path:
+    """Generate the synthetic dataset.
+
+    Writes ``out/test_primesense/0000NN/`` scene folders, ``out/splits.json`` (seen and
+    unseen scene ids), ``out/targets.json`` (target object ids per scene, the MAP target
+    first), ``out/models_info.json``, ``out/camera.json`` and ``out/synth.json`` (the
+    settings, so the set can be regenerated).
+
+    :param out: output folder (created; existing scene folders of the same ids are replaced).
+    :param cfg: settings.
+    :param jobs: worker processes (default: the number of CPUs, at most the scene count).
+    :param progress: show a progress bar.
+    :param on_scene: called with each scene's summary as it completes.
+    :return: the output folder.
+    """
+    cfg = cfg or SynthConfig()
+    root = Path(out)
+    (root / SPLIT_DIR).mkdir(parents=True, exist_ok=True)
+    jobs = max(1, min(jobs or os.cpu_count() or 1, cfg.n_scenes))
+    tasks = [(cfg, n, str(root)) for n in range(1, cfg.n_scenes + 1)]
+    bar = tqdm(total=cfg.n_scenes, desc='synth scenes', unit='scene', disable=not progress)
+    try:
+        if jobs == 1:
+            results = []
+            for t in tasks:
+                results.append(_make_scene(t))
+                bar.update()
+                if on_scene:
+                    on_scene(results[-1])
+        else:
+            with ProcessPoolExecutor(max_workers=jobs) as pool:
+                results = []
+                for res in pool.map(_make_scene, tasks):
+                    results.append(res)
+                    bar.update()
+                    if on_scene:
+                        on_scene(res)
+    finally:
+        bar.close()
+    ids = [scene_id(n) for n in range(1, cfg.n_scenes + 1)]
+    splits = {'seen': ids[: cfg.n_seen], 'unseen': ids[cfg.n_seen :]}
+    targets = {sid: list(TARGET_IDS) for sid in ids}
+    f = cfg.image_size
+    fx = 0.5 * f / math.tan(math.radians(cfg.fov_deg) / 2)
+    camera = {
+        'cx': f / 2,
+        'cy': f / 2,
+        'depth_scale': 0.1,
+        'fx': fx,
+        'fy': fx,
+        'height': f,
+        'width': f,
+    }
+    meta = {
+        'generator': 'bilinear_aod.scenes.synth',
+        'version': GENERATOR_VERSION,
+        'config': asdict(cfg),
+    }
+    for name, data in (
+        ('splits.json', splits),
+        ('targets.json', targets),
+        ('models_info.json', _models_info()),
+        ('camera.json', camera),
+        ('synth.json', meta),
+    ):
+        (root / name).write_text(json.dumps(data, indent=2, sort_keys=True) + '\n')
+    return root
