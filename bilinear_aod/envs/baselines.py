@@ -1,0 +1,99 @@
+"""Baseline policies of the AOD task: the oracle and the uniform random policy.
+
+A policy here is anything with ``act(obs, info) -> int`` and ``reset(seed)``; learned
+policies (:mod:`bilinear_aod.agents`) have the same shape. The oracle reads the true task state
+from the env (it is the upper bound, not a fair player); the random policy ignores the input.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from bilinear_aod.envs.aod import AODEnv
+
+__all__ = ['OraclePolicy', 'Policy', 'RandomPolicy', 'make_baseline']
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """What evaluation needs of a policy."""
+
+    name: str
+
+    def reset(self, seed: int | None = None) -> None:
+        """Prepare for a new episode."""
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
+        """The action at an observation.
+
+        :param obs: the observation.
+        :param info: the env's info dict for that observation.
+        :return: action id.
+        """
+        ...
+
+
+class OraclePolicy:
+    """Moves along a shortest path to success (knows every view's detection in advance)."""
+
+    name = 'oracle'
+
+    def __init__(self, env: AODEnv) -> None:
+        """Bind to the env whose state it reads.
+
+        :param env: the env.
+        """
+        self.env = env
+
+    def reset(self, seed: int | None = None) -> None:
+        """Nothing to reset."""
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
+        """The lowest action id on a shortest path from the env's current state."""
+        task = self.env.current_task
+        if task is None:
+            raise RuntimeError('the env has no running episode')
+        view, found = self.env.state
+        return task.oracle_action(view, found)
+
+
+class RandomPolicy:
+    """Uniformly random actions from its own seeded generator."""
+
+    name = 'random'
+
+    def __init__(self, n_actions: int, seed: int | None = None) -> None:
+        """Create the policy.
+
+        :param n_actions: size of the action space.
+        :param seed: seed of its generator.
+        """
+        self.n_actions = n_actions
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Reseed when a seed is given."""
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
+        """A uniformly random action."""
+        return int(self.rng.integers(self.n_actions))
+
+
+def make_baseline(name: str, env: AODEnv, seed: int | None = None) -> Policy:
+    """A baseline policy by name.
+
+    :param name: ``oracle`` or ``random``.
+    :param env: the env it acts in.
+    :param seed: seed (random policy).
+    :return: the policy.
+    :raises ValueError: for another name.
+    """
+    if name == 'oracle':
+        return OraclePolicy(env)
+    if name == 'random':
+        return RandomPolicy(int(env.action_space.n), seed)
+    raise ValueError(f"unknown baseline {name!r}; expected 'oracle' or 'random'")
