@@ -1,0 +1,308 @@
+"""Synthetic episode bags: the graph's protocol with fake images, for tests and demos.
+
+:func:`synthetic_episode` plays one episode of the protocol (START, served views, detections,
+NextView, STEP, END / ERROR / ABORTED) on the 7 x 18 grid with a seeded random policy and
+returns its messages with log times; :func:`write_synthetic_bag` interleaves several episodes,
+jitters their receive times (so messages of a step arrive out of order, as a recorder logging
+at receive time sees them) and writes a bag. Each fake image encodes its view so that a test
+can tell which view it is: pixel (0, 0) is ``(view_index, step, episode number)`` mod 256.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+import random
+from typing import Any
+
+import numpy as np
+
+from bilinear_aod.episodes.writer import BagWriter
+from bilinear_aod.interfaces import typestore
+
+__all__ = ['SyntheticEpisode', 'grid_move', 'synthetic_episode', 'write_synthetic_bag']
+
+ROWS, COLS = 7, 18
+_TYPES = 'bilinear_aod_interfaces/msg/'
+
+
+def grid_move(index: int, direction: int, step_size: int = 1) -> int:
+    """The view a move lands on: left/right wrap around, up/down stop at the edge rows.
+
+    :param index: ``row * 18 + col``.
+    :param direction: 0 left, 1 right, 2 up, 3 down.
+    :param step_size: cells to move.
+    :return: the new index.
+    """
+    row, col = divmod(index, COLS)
+    if direction == 0:
+        col = (col - step_size) % COLS
+    elif direction == 1:
+        col = (col + step_size) % COLS
+    elif direction == 2:
+        row = min(ROWS - 1, row + step_size)
+    else:
+        row = max(0, row - step_size)
+    return row * COLS + col
+
+
+@dataclass
+class SyntheticEpisode:
+    """The truth about one synthetic episode, to compare a rebuilt one with."""
+
+    episode_id: str
+    number: int
+    scene_id: str
+    target_ids: tuple[int, ...]
+    policy: str
+    outcome: str
+    """``success``, ``failure``, ``error`` or ``aborted``."""
+    view_indices: list[int] = field(default_factory=list)
+    actions: list[int] = field(default_factory=list)
+    rewards: list[float] = field(default_factory=list)
+    messages: list[tuple[str, Any, int]] = field(default_factory=list)
+    """(topic, message, log time) in publication order."""
+
+
+def _time(ns: int) -> Any:
+    return typestore().types['builtin_interfaces/msg/Time'](
+        sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000
+    )
+
+
+def _header(ns: int, frame: str = '') -> Any:
+    return typestore().types['std_msgs/msg/Header'](stamp=_time(ns), frame_id=frame)
+
+
+def fake_image(view_index: int, step: int, number: int, size: tuple[int, int]) -> np.ndarray:
+    """A recognisable H x W x 3 uint8 image: a gradient, pixel (0, 0) encodes the view."""
+    h, w = size
+    image = np.empty((h, w, 3), np.uint8)
+    image[:] = ((np.arange(w, dtype=np.uint32) * 7 + view_index * 13) % 256).astype(np.uint8)[
+        None, :, None
+    ]
+    image[0, 0] = (view_index % 256, step % 256, number % 256)
+    return image
+
+
+def synthetic_episode(
+    number: int,
+    t0_ns: int,
+    *,
+    rng: random.Random,
+    outcome: str = 'success',
+    steps: int = 4,
+    image_size: tuple[int, int] = (48, 64),
+    policy: str = 'random',
+    scene_id: str = '000001',
+    target_ids: Sequence[int] = (5,),
+    dt_ns: int = 1_000_000,
+) -> SyntheticEpisode:
+    """One episode of the protocol.
+
+    :param number: episode number (its id is ``ep<number>``).
+    :param t0_ns: log time of its START.
+    :param rng: the random policy's generator.
+    :param outcome: ``success`` / ``failure`` (END after ``steps`` actions), ``error`` /
+        ``aborted`` (the terminal event after ``steps // 2`` actions).
+    :param steps: actions taken.
+    :param image_size: (H, W) of the fake images.
+    :param policy: behaviour policy name.
+    :param scene_id: scene.
+    :param target_ids: targets.
+    :param dt_ns: log time between consecutive messages.
+    :return: the episode's truth and messages.
+    """
+    T = typestore().types
+    ev = T[_TYPES + 'EpisodeEvent']
+    ep = SyntheticEpisode(f'ep{number}', number, scene_id, tuple(target_ids), policy, outcome)
+    t = t0_ns
+    targets = list(target_ids)
+
+    def emit(topic: str, msg: Any) -> None:
+        nonlocal t
+        ep.messages.append((topic, msg, t))
+        t += dt_ns
+
+    def event(kind: int, step: int, view: int, **kw: Any) -> Any:
+        fields: dict[str, Any] = {
+            'header': _header(t),
+            'episode_id': ep.episode_id,
+            'event': kind,
+            'scene_id': scene_id,
+            'target_ids': np.array(targets, np.uint16),
+            'step': step,
+            'view_index': view,
+            'action_id': 0,
+            'reward': 0.0,
+            'identified': np.zeros(len(targets), bool),
+            'success': False,
+            'path_length': 0,
+            'policy': policy,
+            'message': '',
+        }
+        fields.update(kw)
+        return ev(**fields)
+
+    def serve(step: int, view: int, final_hit: bool) -> None:
+        stamp = t
+        row, col = divmod(view, COLS)
+        image = fake_image(view, step, number, image_size)
+        emit(
+            '/aod/image',
+            T['sensor_msgs/msg/Image'](
+                header=_header(stamp, 'camera'),
+                height=image_size[0],
+                width=image_size[1],
+                encoding='rgb8',
+                is_bigendian=0,
+                step=image_size[1] * 3,
+                data=image.reshape(-1),
+            ),
+        )
+        emit(
+            '/aod/viewpoint',
+            T[_TYPES + 'Viewpoint'](
+                header=_header(stamp, 'camera'),
+                episode_id=ep.episode_id,
+                step=step,
+                scene_id=scene_id,
+                index=view,
+                elevation_deg=15.0 + 10.0 * row,
+                azimuth_deg=20.0 * col,
+                image_id=row * 72 + col * 4,
+            ),
+        )
+        box = T[_TYPES + 'OrientedBox'](
+            center_x=10.0, center_y=12.0, width=5.0, height=6.0, angle_deg=0.0
+        )
+        score = 0.95 if final_hit else 0.3
+        emit(
+            '/aod/detection',
+            T[_TYPES + 'Detection'](
+                header=_header(stamp, 'camera'),
+                episode_id=ep.episode_id,
+                step=step,
+                scene_id=scene_id,
+                view_index=view,
+                object_ids=np.array(targets, np.uint16),
+                scores=np.full(len(targets), score, np.float32),
+                identified=np.full(len(targets), final_hit, bool),
+                boxes=[box] * len(targets),
+                threshold=0.9,
+            ),
+        )
+
+    view = rng.randrange(ROWS * COLS)
+    ep.view_indices.append(view)
+    emit('/aod/episode', event(0, 0, view))
+    n = steps if outcome in ('success', 'failure') else steps // 2
+    serve(0, view, outcome == 'success' and n == 0)
+    for k in range(1, n + 1):
+        direction = rng.randrange(4)
+        nxt = grid_move(view, direction)
+        emit(
+            '/aod/next_view',
+            T[_TYPES + 'NextView'](
+                header=_header(t),
+                episode_id=ep.episode_id,
+                step=k,
+                scene_id=scene_id,
+                current_index=view,
+                action_id=direction,
+                direction=direction,
+                step_size=1,
+                requested_index=nxt,
+                q_values=np.array([rng.random() for _ in range(4)], np.float32),
+            ),
+        )
+        last = k == n and outcome in ('success', 'failure')
+        hit = last and outcome == 'success'
+        serve(k, nxt, hit)
+        reward = (1.0 if hit else -1.0) if last else 0.0
+        emit(
+            '/aod/episode',
+            event(
+                1,
+                k,
+                nxt,
+                action_id=direction,
+                reward=reward,
+                identified=np.full(len(targets), hit, bool),
+            ),
+        )
+        ep.actions.append(direction)
+        ep.rewards.append(reward)
+        ep.view_indices.append(nxt)
+        view = nxt
+    if outcome in ('success', 'failure'):
+        emit(
+            '/aod/episode',
+            event(2, n, view, success=outcome == 'success', path_length=n, message=''),
+        )
+    else:
+        kind = 3 if outcome == 'error' else 4
+        emit('/aod/episode', event(kind, n, view, message=f'synthetic {outcome}'))
+    return ep
+
+
+def write_synthetic_bag(
+    path: str | Path,
+    outcomes: Sequence[str],
+    *,
+    seed: int = 0,
+    steps: int | Sequence[int] = 4,
+    interleave: int = 2,
+    jitter_ns: int = 0,
+    image_size: tuple[int, int] = (48, 64),
+    policies: Sequence[str] = ('random',),
+    t0_ns: int = 1_700_000_000_000_000_000,
+    **writer_options: Any,
+) -> list[SyntheticEpisode]:
+    """Write a bag of synthetic episodes.
+
+    :param path: the new bag folder.
+    :param outcomes: one outcome per episode (``success``, ``failure``, ``error``,
+        ``aborted``).
+    :param seed: seeds the policy and the jitter.
+    :param steps: actions per episode (one value, or one per episode).
+    :param interleave: episodes running at the same time (their messages interleave).
+    :param jitter_ns: each message's receive time is its send time plus up to this much, so
+        messages within that window are logged out of order.
+    :param image_size: (H, W) of the fake images.
+    :param policies: behaviour policy names, used in turn.
+    :param t0_ns: log time of the first START.
+    :param writer_options: passed to :class:`BagWriter`.
+    :return: the episodes written, in start order.
+    """
+    rng = random.Random(seed)
+    per = [steps] * len(outcomes) if isinstance(steps, int) else list(steps)
+    episodes = []
+    dt = 1_000_000
+    for i, outcome in enumerate(outcomes):
+        lane, slot = i % interleave, i // interleave
+        # Episodes in one lane follow each other; lanes run side by side, offset by dt / 2.
+        start = t0_ns + slot * (per[i] + 2) * 8 * dt + lane * (dt // max(interleave, 1))
+        episodes.append(
+            synthetic_episode(
+                i,
+                start,
+                rng=rng,
+                outcome=outcome,
+                steps=per[i],
+                image_size=image_size,
+                policy=policies[i % len(policies)],
+                dt_ns=dt,
+            )
+        )
+    records = [
+        (log_time + (rng.randrange(jitter_ns) if jitter_ns else 0), topic, msg)
+        for ep in episodes
+        for topic, msg, log_time in ep.messages
+    ]
+    records.sort(key=lambda r: r[0])
+    with BagWriter(path, **writer_options) as bag:
+        for log_time, topic, msg in records:
+            bag.write(topic, msg, log_time)
+    return episodes
