@@ -1,0 +1,215 @@
+"""Episodes and transitions rebuilt from the graph's topics in a bag."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bilinear_aod.episodes import (
+    BagReader,
+    EpisodeAssembler,
+    Outcome,
+    episode_stats,
+    episode_transitions,
+    image_array,
+    iter_episodes,
+    iter_transitions,
+)
+from bilinear_aod.episodes.synthetic import fake_image, grid_move, write_synthetic_bag
+from bilinear_aod.interfaces import typestore
+
+OUTCOMES = ['success', 'failure', 'error', 'success', 'aborted', 'failure', 'success']
+STEPS = [3, 5, 4, 1, 4, 2, 0]
+
+
+@pytest.fixture(scope='module')
+def recorded(tmp_path_factory: pytest.TempPathFactory):
+    """Three episodes at a time, receive times jittered by up to 3 message intervals."""
+    bag = tmp_path_factory.mktemp('episodes') / 'bag'
+    truth = write_synthetic_bag(
+        bag,
+        OUTCOMES,
+        steps=STEPS,
+        seed=11,
+        interleave=3,
+        jitter_ns=3_000_000,
+        policies=('bilinear', 'random'),
+        chunk_size=16 * 1024,
+    )
+    return bag, truth
+
+
+def test_episodes_match_what_was_played(recorded) -> None:
+    bag, truth = recorded
+    episodes = {e.episode_id: e for e in iter_episodes(bag)}
+    assert sorted(episodes) == sorted(t.episode_id for t in truth)
+    for t in truth:
+        e = episodes[t.episode_id]
+        assert e.outcome == Outcome(t.outcome)
+        assert (e.scene_id, e.target_ids, e.policy) == (t.scene_id, t.target_ids, t.policy)
+        assert e.view_indices == t.view_indices
+        assert e.actions == t.actions
+        assert e.rewards == t.rewards
+        if e.counted:
+            assert e.problems == [], e.problems
+            assert e.path_length == len(t.actions)
+            assert e.success == (t.outcome == 'success')
+        for k, view in enumerate(e.views):
+            assert view.image.dtype == np.uint8 and view.image.shape == (48, 64, 3)
+            np.testing.assert_array_equal(
+                view.image, fake_image(view.view_index, k, t.number, (48, 64))
+            )
+            assert view.detection.step == k and view.viewpoint.step == k
+
+
+def test_moves_follow_the_grid(recorded) -> None:
+    _, truth = recorded
+    for t in truth:
+        for k, action in enumerate(t.actions):
+            assert grid_move(t.view_indices[k], action) == t.view_indices[k + 1]
+
+
+def test_error_and_aborted_episodes_are_neither_counted_nor_trained(recorded) -> None:
+    bag, _ = recorded
+    episodes = list(iter_episodes(bag))
+    stopped = [e for e in episodes if e.outcome in (Outcome.ERROR, Outcome.ABORTED)]
+    assert len(stopped) == 2
+    assert not any(e.counted or e.trainable for e in stopped)
+    with pytest.raises(ValueError, match='not trainable'):
+        episode_transitions(stopped[0])
+
+
+def test_sr_and_apl_per_policy(recorded) -> None:
+    bag, truth = recorded
+    stats = episode_stats(iter_episodes(bag, events_only=True))
+    for policy in ('bilinear', 'random'):
+        mine = [t for t in truth if t.policy == policy and t.outcome in ('success', 'failure')]
+        wins = [t for t in mine if t.outcome == 'success']
+        s = stats[policy]
+        assert s.counted == len(mine)
+        assert s.sr == pytest.approx(len(wins) / len(mine))
+        if wins:
+            assert s.apl == pytest.approx(np.mean([len(t.actions) for t in wins]))
+        assert s.apl_all == pytest.approx(np.mean([len(t.actions) for t in mine]))
+    total = sum(sum(s.outcomes.values()) for s in stats.values())
+    assert total == len(OUTCOMES)
+
+
+def test_transitions_chain_views_and_end_where_the_episode_ends(recorded) -> None:
+    bag, truth = recorded
+    transitions = list(iter_transitions(bag))
+    trainable = [t for t in truth if t.outcome in ('success', 'failure')]
+    assert len(transitions) == sum(len(t.actions) for t in trainable)
+    by_episode: dict[str, list] = {}
+    for tr in transitions:
+        by_episode.setdefault(tr.episode_id, []).append(tr)
+    for t in trainable:
+        steps = by_episode.get(t.episode_id, [])
+        assert [s.action for s in steps] == t.actions
+        assert [s.reward for s in steps] == t.rewards
+        for a, b in zip(steps, steps[1:]):
+            np.testing.assert_array_equal(a.next_obs, b.obs)
+        if steps:
+            assert steps[-1].terminated and not steps[-1].truncated
+            assert not any(s.terminated or s.truncated for s in steps[:-1])
+    first = transitions[0]
+    assert first.obs.shape == (3, 64, 64) and first.obs.dtype == np.uint8
+
+
+def test_failures_can_be_marked_truncated_instead(recorded) -> None:
+    bag, _ = recorded
+    failed = next(e for e in iter_episodes(bag) if e.outcome == Outcome.FAILURE)
+    last = episode_transitions(failed, failure_terminates=False)[-1]
+    assert (last.terminated, last.truncated) == (False, True)
+    assert last.reward == -1.0
+
+
+def test_observation_fn_gets_image_detection_and_episode(recorded) -> None:
+    bag, _ = recorded
+    calls = []
+
+    def observe(image, detection, episode):
+        calls.append((detection.step, episode.episode_id))
+        return np.array([image[0, 0, 0], detection.view_index], np.int64)
+
+    transitions = list(iter_transitions(bag, observe, policies=['random']))
+    assert transitions and all(int(t.obs[0]) == int(t.obs[1]) % 256 for t in transitions)
+    assert calls and all(isinstance(step, int) for step, _ in calls)
+
+
+def test_episodes_are_yielded_as_they_complete(tmp_path: Path) -> None:
+    bag = tmp_path / 'bag'
+    write_synthetic_bag(bag, ['success'] * 5, steps=3, interleave=1, jitter_ns=1_500_000)
+    assembler = EpisodeAssembler()
+    done_at = []
+    with BagReader(bag) as reader:
+        messages = list(reader.messages(assembler.topics))
+    for i, message in enumerate(messages):
+        done_at.extend((i, e.episode_id) for e in assembler.add(message))
+    assert [e for _, e in done_at] == [f'ep{i}' for i in range(5)]
+    # Every episode but the last is out before the bag ends, the first well before.
+    assert done_at[0][0] < len(messages) // 4
+    assert [i for i, _ in done_at][:-1] == sorted(i for i, _ in done_at[:-1])
+    assert assembler.finish() == []
+
+
+def test_a_bag_cut_mid_episode_yields_an_incomplete_one(tmp_path: Path) -> None:
+    bag = tmp_path / 'bag'
+    write_synthetic_bag(bag, ['success'] * 4, steps=3, interleave=1)
+    assembler = EpisodeAssembler()
+    with BagReader(bag) as reader:
+        messages = list(reader.messages(assembler.topics))
+    cut = [m for m in messages if not (m.topic == '/aod/episode' and m.msg.episode_id == 'ep3')]
+    cut = [m for m in cut if getattr(m.msg, 'episode_id', '') != 'ep3' or m.msg.step < 2]
+    episodes = [e for m in cut for e in assembler.add(m)] + assembler.finish()
+    last = next(e for e in episodes if e.episode_id == 'ep3')
+    assert last.outcome == Outcome.INCOMPLETE and not last.trainable
+    assert any('START' in p for p in last.problems)
+    assert all(e.trainable for e in episodes if e.episode_id != 'ep3')
+
+
+def test_a_missing_image_makes_the_episode_untrainable(tmp_path: Path) -> None:
+    bag = tmp_path / 'bag'
+    write_synthetic_bag(bag, ['success'], steps=3)
+    assembler = EpisodeAssembler(reorder_window_ns=0)
+    with BagReader(bag) as reader:
+        messages = [m for m in reader.messages(assembler.topics)]
+    images = [i for i, m in enumerate(messages) if m.topic == '/aod/image']
+    del messages[images[2]]
+    episodes = [e for m in messages for e in assembler.add(m)] + assembler.finish()
+    (episode,) = episodes
+    assert episode.outcome == Outcome.SUCCESS and not episode.trainable
+    assert any('no image for step 2' in p for p in episode.problems)
+
+
+def _image(encoding: str, data: np.ndarray, width: int, height: int, step: int):
+    T = typestore().types
+    return T['sensor_msgs/msg/Image'](
+        header=T['std_msgs/msg/Header'](
+            stamp=T['builtin_interfaces/msg/Time'](sec=0, nanosec=0), frame_id=''
+        ),
+        height=height,
+        width=width,
+        encoding=encoding,
+        is_bigendian=0,
+        step=step,
+        data=data,
+    )
+
+
+def test_image_array_handles_padding_bgr_and_mono() -> None:
+    rgb = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
+    padded = np.zeros((2, 12), np.uint8)
+    padded[:, :9] = rgb.reshape(2, 9)
+    np.testing.assert_array_equal(image_array(_image('rgb8', padded.reshape(-1), 3, 2, 12)), rgb)
+    bgr = rgb[:, :, ::-1].copy()
+    np.testing.assert_array_equal(image_array(_image('bgr8', bgr.reshape(-1), 3, 2, 9)), rgb)
+    mono = np.arange(6, dtype=np.uint8)
+    out = image_array(_image('mono8', mono, 3, 2, 3))
+    assert out.shape == (2, 3, 3) and (out[..., 0] == out[..., 2]).all()
+    with pytest.raises(ValueError, match='16UC1'):
+        image_array(_image('16UC1', mono, 3, 1, 6))
+    with pytest.raises(ValueError, match='too short'):
+        image_array(_image('rgb8', mono, 3, 2, 9))
