@@ -408,7 +408,7 @@ def train(
             'it or choose another folder'
         )
     owns_env = not isinstance(env, gym.Env)
-    environment: gym.Env = env() if owns_env else env  # type: ignore[operator,assignment]
+    environment = env if isinstance(env, gym.Env) else env()
     writer = None
     csv_log = eval_log = None
     try:
