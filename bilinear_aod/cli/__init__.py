@@ -15,7 +15,12 @@ from bilinear_aod import __version__
 from bilinear_aod.errors import BilinearAodError
 
 # Verb modules, in the order --help lists them.
-_VERB_MODULES: tuple[str, ...] = ('bag',)
+_VERB_MODULES: tuple[str, ...] = (
+    'demo',
+    'scenes',
+    'evaluate',
+    'bag',
+)
 
 
 class CliError(Exception):

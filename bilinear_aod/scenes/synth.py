@@ -111,6 +111,9 @@ class SynthConfig:
     """Master seed: the same seed gives the same bytes."""
     image_size: int = 128
     """Side of the square images, pixels."""
+    azimuth_step_deg: float = SOURCE_AZIMUTH_STEP_DEG
+    """Azimuth spacing of the rendered images: 5 as in T-LESS (504 images per scene, of
+    which the loader keeps 126), or 20 for the 126 grid views only (four times faster)."""
     n_seen: int = 15
     """Scenes in the seen (training) split; the rest are unseen."""
     camera_distance_mm: float = 620.0
@@ -145,6 +148,8 @@ class SynthConfig:
             raise ValueError(f'n_scenes must be >= 1, got {self.n_scenes}')
         if not 0 <= self.n_seen <= self.n_scenes:
             raise ValueError(f'n_seen must be in 0..n_scenes, got {self.n_seen}')
+        if self.azimuth_step_deg not in (5.0, 10.0, 20.0):
+            raise ValueError(f'azimuth_step_deg must be 5, 10 or 20, got {self.azimuth_step_deg}')
         if self.image_size < 16:
             raise ValueError(f'image_size must be >= 16, got {self.image_size}')
         lo, hi = self.identifiable_range
@@ -309,8 +314,8 @@ def add_clutter(
 def _cameras(cfg: SynthConfig, size: int) -> list[tuple[float, float, Camera]]:
     cams = []
     for elev in ELEVATIONS_DEG:
-        for k in range(int(360 / SOURCE_AZIMUTH_STEP_DEG)):
-            az = k * SOURCE_AZIMUTH_STEP_DEG
+        for k in range(round(360 / cfg.azimuth_step_deg)):
+            az = k * cfg.azimuth_step_deg
             cam = look_at_camera(
                 elev,
                 az,
@@ -325,8 +330,8 @@ def _cameras(cfg: SynthConfig, size: int) -> list[tuple[float, float, Camera]]:
 
 @cache
 def _grid_cameras(cfg: SynthConfig, size: int) -> list[Camera]:
-    step = round(AZIMUTH_STEP_DEG / SOURCE_AZIMUTH_STEP_DEG)
-    per_ring = int(360 / SOURCE_AZIMUTH_STEP_DEG)
+    step = round(AZIMUTH_STEP_DEG / cfg.azimuth_step_deg)
+    per_ring = round(360 / cfg.azimuth_step_deg)
     cams = _cameras(cfg, size)
     return [
         cams[r * per_ring + c * step][2]

@@ -1,0 +1,62 @@
+"""Helpers shared by the verb modules."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+import sys
+from typing import Any
+
+from bilinear_aod.paths import default_data_dir
+
+__all__ = ['add_data_arg', 'add_json_arg', 'emit_json', 'jsonable']
+
+
+def add_data_arg(parser: argparse.ArgumentParser) -> None:
+    """Add ``--data DIR`` with the project's default dataset folder.
+
+    :param parser: the verb's parser.
+    """
+    parser.add_argument(
+        '--data',
+        type=Path,
+        default=None,
+        help=f'dataset root (BOP / T-LESS layout); default: {default_data_dir()} '
+        '($BILINEAR_AOD_DATA overrides)',
+    )
+
+
+def add_json_arg(parser: argparse.ArgumentParser) -> None:
+    """Add ``--json`` (machine-readable output on stdout).
+
+    :param parser: the verb's parser.
+    """
+    parser.add_argument('--json', action='store_true', help='print machine-readable JSON only')
+
+
+def jsonable(value: Any) -> Any:
+    """Turn NaN into ``None`` and tuples into lists, recursively, for strict JSON.
+
+    :param value: any JSON-like value.
+    :return: the cleaned value.
+    """
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [jsonable(v) for v in value]
+    if hasattr(value, 'item') and callable(value.item):  # numpy scalars
+        return jsonable(value.item())
+    return value
+
+
+def emit_json(value: Any) -> None:
+    """Print a value as indented strict JSON on stdout.
+
+    :param value: the value.
+    """
+    json.dump(jsonable(value), sys.stdout, indent=2, allow_nan=False)
+    sys.stdout.write('\n')

@@ -1,0 +1,151 @@
+"""``bilinear-aod evaluate``: SR and APL of a checkpoint or a baseline on a split."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bilinear_aod.cli import CliError
+from bilinear_aod.cli._common import add_data_arg, add_json_arg, emit_json, jsonable
+from bilinear_aod.paths import default_data_dir
+
+__all__ = ['CheckpointPolicy', 'register']
+
+
+class CheckpointPolicy:
+    """A trained Q-network as an evaluation policy (greedy, batch 1)."""
+
+    def __init__(self, greedy: Any, name: str) -> None:
+        """Wrap a :class:`~bilinear_aod.agents.dqn.GreedyPolicy`.
+
+        :param greedy: the greedy policy.
+        :param name: name in reports (e.g. ``bilinear``).
+        """
+        self.greedy = greedy
+        self.name = name
+
+    def reset(self, seed: int | None = None) -> None:
+        """Nothing to reset: the policy is deterministic."""
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
+        """The greedy action."""
+        return self.greedy.act(obs)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``evaluate`` verb.
+
+    :param sub: the top-level subparsers.
+    """
+    p = sub.add_parser(
+        'evaluate',
+        help='SR and APL of a checkpoint or a baseline policy on a split',
+        description='Run one episode from every start view of every scene of a split and '
+        'report the success rate (SR) and average path length (APL), with the oracle and '
+        'random policies beside a checkpoint.',
+    )
+    who = p.add_mutually_exclusive_group(required=True)
+    who.add_argument('--checkpoint', type=Path, help='run folder or checkpoint file')
+    who.add_argument('--policy', choices=('oracle', 'random'), help='a baseline policy')
+    add_data_arg(p)
+    p.add_argument('--split', default='unseen', choices=('seen', 'unseen', 'all'))
+    p.add_argument(
+        '--variant',
+        choices=('map', 'mop1', 'mop2'),
+        default=None,
+        help="task variant (default: the checkpoint's, or map)",
+    )
+    p.add_argument('--image-size', type=int, default=None, help='observation side (default 64)')
+    p.add_argument('--seed', type=int, default=0, help='seed of the random policy (default 0)')
+    p.add_argument(
+        '--no-baselines', action='store_true', help='with --checkpoint: skip oracle and random'
+    )
+    p.add_argument(
+        '--out', type=Path, default=None, help='folder for eval.json, eval.md, trajectories.png'
+    )
+    add_json_arg(p)
+    p.set_defaults(func=_run)
+
+
+def _variant_of_task(task: str) -> str | None:
+    return task.split('-', 1)[1] if task.startswith('aod-') else None
+
+
+def _run(args: argparse.Namespace) -> int:
+    from bilinear_aod.envs import make_aod_env
+    from bilinear_aod.envs.baselines import make_baseline
+    from bilinear_aod.evaluate import evaluate, markdown_table
+    from bilinear_aod.scenes.dataset import load_dataset
+
+    data = args.data or default_data_dir()
+    dataset = load_dataset(data)
+    policies: list[tuple[str, Any]] = []
+    variant = args.variant
+    image_size = args.image_size
+    if args.checkpoint is not None:
+        from bilinear_aod.agents.checkpoint import load_policy, read_run_config
+
+        cfg = read_run_config(args.checkpoint)
+        ck_variant = _variant_of_task(cfg.task)
+        if ck_variant is None:
+            raise CliError(
+                f'{args.checkpoint} was trained on {cfg.task!r}, not an AOD task; '
+                'evaluate Grid World runs with: bilinear-aod reproduce fig5'
+            )
+        if variant is not None and variant != ck_variant:
+            raise CliError(f'{args.checkpoint} is a {ck_variant} policy, not {variant}')
+        variant = ck_variant
+        size = cfg.obs_shape[1]
+        if image_size is not None and image_size != size:
+            raise CliError(f'{args.checkpoint} takes {size} px observations, not {image_size}')
+        image_size = size
+    variant = variant or 'map'
+    image_size = image_size or 64
+    env = make_aod_env(dataset, split=args.split, variant=variant, image_size=image_size)
+    if args.checkpoint is not None:
+        greedy = load_policy(
+            args.checkpoint,
+            obs_shape=env.observation_space.shape,
+            n_actions=int(env.action_space.n),
+        )
+        policies.append(('checkpoint', CheckpointPolicy(greedy, greedy.net.config.kind)))
+        if not args.no_baselines:
+            policies += [(n, make_baseline(n, env, args.seed)) for n in ('oracle', 'random')]
+    else:
+        policies.append((args.policy, make_baseline(args.policy, env, args.seed)))
+    results = [
+        evaluate(env, pol, split=args.split, seed=args.seed, progress=not args.json)
+        for _, pol in policies
+    ]
+    report = {
+        'data': str(dataset.root),
+        'split': args.split,
+        'variant': variant,
+        'checkpoint': str(args.checkpoint) if args.checkpoint else None,
+        'results': [r.summary() for r in results],
+    }
+    if args.out is not None:
+        from bilinear_aod.plots import plot_trajectories
+
+        args.out.mkdir(parents=True, exist_ok=True)
+        full = {**report, 'details': [r.as_dict(episodes=True) for r in results]}
+        (args.out / 'eval.json').write_text(json.dumps(jsonable(full), indent=2) + '\n')
+        (args.out / 'eval.md').write_text(markdown_table(results) + '\n')
+        ident = {sid: env.task(sid).identifiable for sid in env.scene_ids}
+        plot_trajectories(
+            results[0].episodes,
+            ident,
+            args.out / 'trajectories.png',
+            title=f'{results[0].policy} on {args.split} scenes ({variant})',
+        )
+    if args.json:
+        emit_json(report)
+    else:
+        print(markdown_table(results))
+        if args.out is not None:
+            print(f'\nwrote {args.out}/eval.json, eval.md, trajectories.png')
+    return 0

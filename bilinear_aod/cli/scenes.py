@@ -1,0 +1,159 @@
+"""``bilinear-aod scenes synth|info``: make a synthetic dataset, measure a dataset."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+import sys
+import time
+
+from bilinear_aod.cli._common import add_json_arg, emit_json
+from bilinear_aod.paths import default_data_dir
+
+__all__ = ['register']
+
+_STAT_LABELS = (
+    ('start_views', 'start views', '{:d}'),
+    ('unidentified_start_fraction', 'views not identified', '{:.1%}'),
+    ('identifiable_fraction', 'views identifying a target', '{:.1%}'),
+    ('oracle_success', 'oracle SR (<= 15 actions)', '{:.1%}'),
+    ('oracle_actions', 'oracle APL (actions)', '{:.2f}'),
+    ('oracle_moves', 'oracle APL (grid moves)', '{:.2f}'),
+    ('random_sr', 'random SR (exact)', '{:.1%}'),
+    ('random_apl', 'random APL', '{:.2f}'),
+)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``scenes`` verb.
+
+    :param sub: the top-level subparsers.
+    """
+    parser = sub.add_parser(
+        'scenes',
+        help='make a synthetic T-LESS-like dataset, or measure a dataset',
+        description='Make a synthetic T-LESS-like dataset in BOP layout, or report the task '
+        'statistics of a dataset (synthetic or real T-LESS).',
+    )
+    scenes = parser.add_subparsers(dest='scenes_verb', metavar='ACTION', required=True)
+
+    synth = scenes.add_parser(
+        'synth',
+        help='generate the synthetic dataset',
+        description='Generate a synthetic T-LESS-like dataset: BOP scene folders with 504 '
+        'views each (7 elevations x 72 azimuths), depth, visible masks and annotations, plus '
+        'splits.json and targets.json. The same seed gives the same bytes.',
+    )
+    synth.add_argument(
+        '--out', type=Path, default=None, help=f'output folder (default: {default_data_dir()})'
+    )
+    synth.add_argument('--scenes', type=int, default=20, help='number of scenes (default 20)')
+    synth.add_argument('--seed', type=int, default=0, help='master seed (default 0)')
+    synth.add_argument('--size', type=int, default=128, help='image side, pixels (default 128)')
+    synth.add_argument(
+        '--seen', type=int, default=None, help='scenes in the seen split (default: 3/4)'
+    )
+    synth.add_argument(
+        '--azimuth-step',
+        type=float,
+        default=5.0,
+        choices=(5.0, 10.0, 20.0),
+        help='azimuth spacing of the rendered images: 5 as T-LESS (504 per scene, default), '
+        '20 for the 126 grid views only',
+    )
+    synth.add_argument(
+        '--jobs', type=int, default=None, help='worker processes (default: all CPUs)'
+    )
+    add_json_arg(synth)
+    synth.set_defaults(func=_synth)
+
+    info = scenes.add_parser(
+        'info',
+        help='per-scene task statistics and contact sheets',
+        description='Print per scene the views, objects, targets and the task statistics '
+        '(identifiable views, oracle shortest paths, exact random-policy success), pooled per '
+        'split, and write a PNG contact sheet of the 126 views of each scene.',
+    )
+    info.add_argument('data', type=Path, nargs='?', default=None, help='dataset root')
+    info.add_argument(
+        '--sheets',
+        type=Path,
+        default=None,
+        help='folder for the contact sheets (default: DATA/contact_sheets)',
+    )
+    info.add_argument('--no-sheets', action='store_true', help='do not draw contact sheets')
+    info.add_argument(
+        '--variants',
+        default='map,mop1',
+        help='comma-separated task variants to measure (default map,mop1)',
+    )
+    add_json_arg(info)
+    info.set_defaults(func=_info)
+
+
+def _synth(args: argparse.Namespace) -> int:
+    from bilinear_aod.scenes.synth import SynthConfig, generate_dataset
+
+    out = args.out or default_data_dir()
+    seen = args.seen if args.seen is not None else round(args.scenes * 0.75)
+    cfg = SynthConfig(
+        n_scenes=args.scenes,
+        seed=args.seed,
+        image_size=args.size,
+        n_seen=seen,
+        azimuth_step_deg=args.azimuth_step,
+    )
+    t0 = time.perf_counter()
+    summaries = []
+    generate_dataset(out, cfg, jobs=args.jobs, progress=not args.json, on_scene=summaries.append)
+    wall = time.perf_counter() - t0
+    if args.json:
+        emit_json({'out': str(out), 'seconds': wall, 'scenes': summaries})
+    else:
+        print(f'wrote {cfg.n_scenes} scenes ({seen} seen) to {out} in {wall:.1f} s')
+        print(f'next: bilinear-aod scenes info {out}')
+    return 0
+
+
+def _info(args: argparse.Namespace) -> int:
+    from bilinear_aod.scenes.dataset import load_dataset
+    from bilinear_aod.scenes.stats import contact_sheet, dataset_stats
+
+    root = args.data or default_data_dir()
+    dataset = load_dataset(root)
+    variants = [v.strip() for v in args.variants.split(',') if v.strip()]
+    stats = dataset_stats(dataset, variants, progress=not args.json)
+    sheets: list[str] = []
+    if not args.no_sheets:
+        folder = args.sheets or (dataset.root / 'contact_sheets')
+        for sid in dataset.scene_ids:
+            path = contact_sheet(dataset.scene(sid), dataset.targets(sid), folder / f'{sid}.png')
+            sheets.append(str(path))
+    if args.json:
+        emit_json({'root': str(dataset.root), **stats, 'contact_sheets': sheets})
+        return 0
+    out = sys.stdout
+    out.write(f'{dataset}\n\n')
+    out.write('scene   split   views objects                      targets   ')
+    out.write(' '.join(f'{v}:ident  {v}:oracle {v}:random' for v in variants) + '\n')
+    for sid, s in stats['scenes'].items():  # type: ignore[union-attr]
+        objs = ','.join(str(o) for o in s['objects'])
+        tg = ','.join(str(t) for t in s['targets'])
+        cols = []
+        for v in variants:
+            st = s[v]
+            ident = '/'.join(f'{f:.0%}' for f in st['identifiable_fraction'])
+            cols.append(f'{ident:>12} {st["oracle_moves"]:8.2f} {st["random_sr"]:9.1%}')
+        out.write(
+            f'{sid}  {s["split"] or "-":7} {126:5d} {objs:28.28} {tg:9} ' + ' '.join(cols) + '\n'
+        )
+    for split, per_variant in stats['splits'].items():  # type: ignore[union-attr]
+        out.write(f'\n{split}:\n')
+        header = ''.join(f'{v:>12}' for v in per_variant)
+        out.write(f'  {"":30}{header}\n')
+        for key, label, fmt in _STAT_LABELS:
+            vals = ''.join(f'{fmt.format(per_variant[v][key]):>12}' for v in per_variant)
+            out.write(f'  {label:30}{vals}\n')
+    if sheets:
+        out.write(f'\ncontact sheets: {Path(sheets[0]).parent}/ ({len(sheets)} PNG)\n')
+    return 0

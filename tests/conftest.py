@@ -1,0 +1,31 @@
+"""Shared fixtures: a tiny synthetic dataset and a hand-built T-LESS-like scene."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from bilinear_aod.scenes.synth import SynthConfig, generate_dataset
+
+TINY_SYNTH = SynthConfig(n_scenes=3, n_seen=2, image_size=64, azimuth_step_deg=20.0, seed=7)
+"""Three 126-view scenes at 64 px: what the env, evaluation and learning tests run on."""
+
+
+@pytest.fixture(scope='session')
+def synth_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny synthetic dataset, generated once per test session."""
+    root = tmp_path_factory.mktemp('synth')
+    return generate_dataset(root, TINY_SYNTH, jobs=1, progress=False)
+
+
+@pytest.fixture(scope='session')
+def tless_scene(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> tuple[Path, dict[int, tuple[float, float]]]:
+    """A hand-built 504-view scene with shuffled ids and jittered poses, and its truth."""
+    from _tless_fixture import build_scene
+
+    folder = tmp_path_factory.mktemp('tless') / '000001'
+    truth = build_scene(folder)
+    return folder, truth
