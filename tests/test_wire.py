@@ -14,7 +14,11 @@ import time
 from typing import Any
 import zlib
 
-from cyclonedds.builtin import BuiltinDataReader, BuiltinTopicDcpsPublication
+from cyclonedds.builtin import (
+    BuiltinDataReader,
+    BuiltinTopicDcpsParticipant,
+    BuiltinTopicDcpsPublication,
+)
 from cyclonedds.core import Policy, Qos
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
@@ -258,6 +262,8 @@ def test_discovery_config_follows_jazzy_ranges(monkeypatch: pytest.MonkeyPatch) 
     assert '<AllowMulticast>false</AllowMulticast>' in local
     assert '<Peer address="127.0.0.1"/>' in local
     assert '<NetworkInterface address="127.0.0.1"/>' in local
+    with_peer = dds.discovery_config(dds.DiscoveryRange.LOCALHOST, ['robot.local'])
+    assert 'NetworkInterface' not in with_peer and '<Peer address="robot.local"/>' in with_peer
     assert dds.discovery_config(dds.DiscoveryRange.SUBNET) == ''
     assert '<Peer address="10.0.0.7"/>' in dds.discovery_config(
         dds.DiscoveryRange.SUBNET, ['10.0.0.7']
@@ -318,6 +324,17 @@ def test_endpoints_carry_ros_names_qos_and_type_hash(bus: dds.Bus) -> None:
     assert next_view.qos[Policy.Durability] == Policy.Durability.TransientLocal
     assert next_view.type_name == EXPECTED_TYPES['bilinear_aod_interfaces/msg/NextView']
     assert 'ros_discovery_info' in found
+
+
+def test_participant_carries_the_ros_enclave(bus: dds.Bus) -> None:
+    reader = BuiltinDataReader(bus._participant, BuiltinTopicDcpsParticipant)
+    mine = None
+    deadline = time.monotonic() + 5
+    while mine is None and time.monotonic() < deadline:
+        mine = next((p for p in reader.take(N=20) if p.key.bytes == bus.gid), None)
+        time.sleep(0.05)
+    assert mine is not None
+    assert mine.qos[Policy.Userdata].data == b'enclave=/;'
 
 
 def test_node_is_announced_on_ros_discovery_info(bus: dds.Bus) -> None:
@@ -399,7 +416,10 @@ def test_same_process_buses_exchange_images(bus: dds.Bus) -> None:
 
 # ---- two processes ----
 
-N_PER_TOPIC = 12  # more than the KEEP_LAST depth of 10: the sender must pace with flush()
+# KEEP_LAST 10 on both sides: a reader that has not taken its samples yet drops the oldest of
+# more than 10, whatever the writer does (an acknowledgement means cached, not taken). Ten per
+# topic is the most the default QoS delivers without depending on the reader's speed.
+N_PER_TOPIC = 10
 
 
 def _probe(mode: str, domain: int, *extra: str) -> subprocess.Popen[str]:
@@ -432,8 +452,6 @@ def test_another_process_receives_every_type_without_loss(bus: dds.Bus) -> None:
                 payload = types.encode(msg, pub.typename)
                 pub.publish(msg)
                 sent.setdefault(pub.topic, set()).add((len(payload), zlib.crc32(payload)))
-                if seed % 10 == 9:
-                    assert pub.flush(10)
             assert pub.flush(10)
         records = _lines(listener)
     finally:

@@ -150,8 +150,9 @@ class DiscoveryRange(enum.StrEnum):
     SUBNET = 'SUBNET'
     """Multicast discovery on the network (Jazzy's default)."""
     LOCALHOST = 'LOCALHOST'
-    """Unicast discovery of this host only. Here also pinned to the loopback interface, so that
-    no packet leaves it (rmw_cyclonedds keeps the default interface)."""
+    """Unicast discovery of this host (and of static peers). Without static peers the
+    participant is also pinned to the loopback interface, so that no packet leaves the host
+    (rmw_cyclonedds keeps the default interface)."""
     OFF = 'OFF'
     """No discovery at all: the participant sees nobody (a unique domain tag)."""
     SYSTEM_DEFAULT = 'SYSTEM_DEFAULT'
@@ -197,10 +198,9 @@ def discovery_config(
     discovery += '<MaxAutoParticipantIndex>32</MaxAutoParticipantIndex>'
     peers = list(static_peers)
     if discovery_range is DiscoveryRange.LOCALHOST:
-        general = (
-            '<Interfaces><NetworkInterface address="127.0.0.1"/></Interfaces>'
-            '<AllowMulticast>false</AllowMulticast>'
-        )
+        general = '<AllowMulticast>false</AllowMulticast>'
+        if not peers:  # nothing to reach off this host: keep every packet on loopback
+            general = '<Interfaces><NetworkInterface address="127.0.0.1"/></Interfaces>' + general
         peers.insert(0, '127.0.0.1')
     elif discovery_range is DiscoveryRange.OFF:
         general = '<AllowMulticast>false</AllowMulticast>'
@@ -354,8 +354,8 @@ class Publisher:
     def flush(self, timeout: float = 5.0) -> bool:
         """Block until every matched reliable reader has acknowledged what was written.
 
-        KEEP_LAST writers drop unacknowledged samples when more than ``depth`` are queued;
-        publishing in bursts of at most ``depth`` with a flush between loses nothing.
+        Acknowledged means in the reader's cache, not yet taken: a KEEP_LAST reader that falls
+        more than ``depth`` samples behind still drops the oldest, as in ROS 2.
 
         :param timeout: seconds.
         :return: whether all samples were acknowledged in time.
@@ -544,7 +544,9 @@ class Bus:
         _DOMAINS.acquire(domain_id, config)
         self._domain_held = True
         try:
-            self._participant: DomainParticipant | None = DomainParticipant(domain_id)
+            # rmw_cyclonedds_cpp puts the security enclave in the participant's USER_DATA
+            enclave = Qos(Policy.Userdata(b'enclave=/;'))
+            self._participant: DomainParticipant | None = DomainParticipant(domain_id, enclave)
             self._waitset = WaitSet(self._participant)
             self._guard = GuardCondition(self._participant)
             self._waitset.attach(self._guard)

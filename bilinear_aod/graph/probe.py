@@ -110,8 +110,6 @@ def _send(bus: Bus, names: list[str], args: argparse.Namespace) -> int:
             pub.publish(msg)
             record = {'event': 'published', 'topic': pub.topic, 'type': pub.typename}
             _emit({**record, 'seed': seed, 'msg': summary(msg, pub.typename)})
-            if (i + 1) % 10 == 0:  # KEEP_LAST 10: let the readers catch up
-                pub.flush(max(deadline - time.monotonic(), 0.0))
         if not pub.flush(max(deadline - time.monotonic(), 0.0)):
             _emit({'event': 'error', 'error': 'not acknowledged', 'topic': pub.topic})
             return 4
