@@ -13,6 +13,7 @@
 from bilinear_aod.episodes.check import CheckReport, Problem, SalvageResult, check_bag, salvage_bag
 from bilinear_aod.episodes.errors import (
     BagDamageWarning,
+    BagDecodeWarning,
     BagError,
     BagExistsError,
     BagNotFoundError,
@@ -42,6 +43,7 @@ from bilinear_aod.episodes.writer import BagWriter
 
 __all__ = [
     'BagDamageWarning',
+    'BagDecodeWarning',
     'BagError',
     'BagExistsError',
     'BagMessage',

@@ -29,7 +29,7 @@ from bilinear_aod.episodes.metadata import (
     load_yaml,
     parse_qos_profiles,
 )
-from bilinear_aod.episodes.schema import schema_differences
+from bilinear_aod.episodes.schema import is_ours, normalize_typename, schema_differences
 
 __all__ = [
     'ChunkReport',
@@ -133,6 +133,10 @@ class FileReport:
     """id -> ``mcap.records.Schema``, from the data section and the summary."""
     channels: dict[int, Any] = field(default_factory=dict)
     """id -> ``mcap.records.Channel``, from the data section and the summary."""
+    data_schemas: set[int] = field(default_factory=set)
+    """Ids of the Schema records found in the data section."""
+    data_channels: set[int] = field(default_factory=set)
+    """Ids of the Channel records found in the data section."""
     loose_messages: list[int] = field(default_factory=list)
     """Offsets of Message records outside chunks."""
     loose_counts: Counter[int] = field(default_factory=Counter)
@@ -352,9 +356,11 @@ def _read_chunk(report: FileReport, f: IO[bytes], head: _mcap.RecordHead) -> Chu
             elif opcode == _mcap.OP_SCHEMA:
                 schema = _mcap.parse_record(opcode, rec, head.offset)
                 _define(report, report.schemas, schema, 'Schema', head.offset, chunk.number)
+                report.data_schemas.add(schema.id)
             elif opcode == _mcap.OP_CHANNEL:
                 channel = _mcap.parse_record(opcode, rec, head.offset)
                 _define(report, report.channels, channel, 'Channel', head.offset, chunk.number)
+                report.data_channels.add(channel.id)
             elif opcode < 0x80:
                 report.add(
                     'format',
@@ -515,8 +521,10 @@ def scan_file(path: str | Path) -> FileReport:
                 else:
                     if opcode == _mcap.OP_SCHEMA:
                         _define(report, report.schemas, record, 'Schema', pos, None)
+                        report.data_schemas.add(record.id)
                     elif opcode == _mcap.OP_CHANNEL:
                         _define(report, report.channels, record, 'Channel', pos, None)
+                        report.data_channels.add(record.id)
                     else:
                         report.metadata_records.append((pos, record.name, record.metadata))
             elif opcode == _mcap.OP_MESSAGE:
@@ -593,17 +601,25 @@ def _check_summary(report: FileReport, summary: _mcap.SummaryData) -> None:
     if stats is None:
         report.add('summary', 'summary has no Statistics record', severity=WARNING)
     else:
-        pairs = [
-            ('chunk_count', stats.chunk_count, len(report.chunks)),
-            ('channel_count', stats.channel_count, len(report.channels)),
-            ('schema_count', stats.schema_count, len(report.schemas)),
-            ('metadata_count', stats.metadata_count, len(report.metadata_records)),
-        ]
+        pairs = [('chunk_count', stats.chunk_count, len(report.chunks))]
         if not damaged:
             pairs.append(('message_count', stats.message_count, sum(actual.values())))
         for name, stored, found in pairs:
             if stored != found:
                 report.add('summary', f'Statistics {name} is {stored} but the file holds {found}')
+        # Writers count differently: libmcap counts the records in the data section, mcap-python
+        # every one registered (also those only in the summary). Either is fine to read.
+        for name, stored, data, known in (
+            ('channel_count', stats.channel_count, report.data_channels, report.channels),
+            ('schema_count', stats.schema_count, report.data_schemas, report.schemas),
+            ('metadata_count', stats.metadata_count, report.metadata_records, ()),
+        ):
+            if stored not in (len(data), len(known)) and not damaged:
+                report.add(
+                    'summary',
+                    f'Statistics {name} is {stored} but the file holds {len(data)}',
+                    severity=WARNING,
+                )
         if not damaged:
             for cid in sorted(set(stats.channel_message_counts) | set(actual)):
                 stored = stats.channel_message_counts.get(cid, 0)
@@ -748,11 +764,19 @@ def _check_channels(report: FileReport) -> None:
             report.add('corrupt', f'schema of topic {channel.topic} is not UTF-8 text')
             continue
         diffs = schema_differences(schema.name, text, schema.encoding)
-        if diffs:
+        if diffs and is_ours(normalize_typename(schema.name)):
             report.add(
                 'schema',
                 f'topic {channel.topic} ({schema.name}) differs from our .msg: '
                 + '; '.join(diffs),
+            )
+        elif diffs:
+            report.add(
+                'schema',
+                f'topic {channel.topic} ({schema.name}) differs from the Jazzy definition we '
+                f"carry (another distro?); it is read with the bag's own schema: "
+                + '; '.join(diffs),
+                severity=WARNING,
             )
 
 
@@ -760,7 +784,7 @@ def _check_channels(report: FileReport) -> None:
 
 
 def _check_metadata(report: CheckReport, metadata: BagMetadata) -> None:
-    def add(text: str, severity: str = ERROR) -> None:
+    def add(text: str, severity: str = ERROR) -> None:  # counts and types: errors
         report.problems.append(
             Problem('metadata', text, str(report.path / 'metadata.yaml'), severity=severity)
         )
@@ -816,7 +840,8 @@ def _check_metadata(report: CheckReport, metadata: BagMetadata) -> None:
             if (metadata.starting_time_ns, metadata.duration_ns) != (start, duration):
                 add(
                     f'metadata.yaml starting_time/duration {metadata.starting_time_ns}/'
-                    f"{metadata.duration_ns} differ from the messages' {start}/{duration}"
+                    f"{metadata.duration_ns} differ from the messages' {start}/{duration}",
+                    WARNING,
                 )
 
 

@@ -12,6 +12,7 @@ from bilinear_aod.errors import BilinearAodError
 
 __all__ = [
     'BagDamageWarning',
+    'BagDecodeWarning',
     'BagError',
     'BagExistsError',
     'BagNotFoundError',
@@ -133,3 +134,7 @@ class SchemaMismatchError(BagError):
 
 class BagDamageWarning(UserWarning):
     """A damaged part of a bag was skipped while reading it (the rest was read)."""
+
+
+class BagDecodeWarning(UserWarning):
+    """A topic that cannot be decoded (no schema, not CDR, an unparsable schema) is read raw."""

@@ -28,13 +28,19 @@ from bilinear_aod.episodes import _mcap
 from bilinear_aod.episodes._layout import BagLayout, resolve
 from bilinear_aod.episodes.errors import (
     BagDamageWarning,
+    BagDecodeWarning,
     BagError,
     CorruptBagError,
     NotABagError,
     SchemaMismatchError,
 )
 from bilinear_aod.episodes.metadata import BagMetadata, QosProfile, TopicInfo, parse_qos_profiles
-from bilinear_aod.episodes.schema import foreign_typestore, schema_differences
+from bilinear_aod.episodes.schema import (
+    foreign_typestore,
+    is_ours,
+    normalize_typename,
+    schema_differences,
+)
 from bilinear_aod.interfaces import cdr_deserialize, typestore
 
 __all__ = ['BagMessage', 'BagReader']
@@ -176,6 +182,7 @@ class BagReader:
         self._layout: BagLayout = resolve(path)
         self._files: list[_FileIndex] = []
         self._handles: list[IO[bytes]] = []
+        self._raw_only: set[tuple[str, int]] = set()
         try:
             for number, file in enumerate(self._layout.files):
                 handle = open(file, 'rb')  # noqa: SIM115 -- held open until close()
@@ -272,7 +279,10 @@ class BagReader:
         return 0 if start is None or end is None else end - start
 
     def schema_problems(self) -> dict[str, list[str]]:
-        """Topics whose schema disagrees with our ``.msg`` definitions.
+        """Topics whose schema disagrees with the definitions we carry.
+
+        Only those of ``bilinear_aod_interfaces`` types are errors (see :func:`is_ours`); a
+        standard type from another distro is decoded with the bag's own schema.
 
         :return: topic -> one line per differing field; empty where all agree.
         """
@@ -305,17 +315,32 @@ class BagReader:
         :param log_time_order: in log-time order (ties in file order); ``False`` for file
             order, which is what a single pass over the file gives.
         :return: an iterator of :class:`BagMessage`.
-        :raises SchemaMismatchError: before the first message, where a selected topic's schema
-            disagrees with our definition (unless ``raw``).
+        :raises SchemaMismatchError: before the first message, where a selected topic of one of
+            our types was recorded with another definition (unless ``raw``). Topics that cannot
+            be decoded otherwise (no schema, not CDR, a schema that does not parse) come with
+            ``msg=None`` and a :class:`~bilinear_aod.episodes.errors.BagDecodeWarning`.
+        :raises BagError: where a message does not decode as its schema says.
         :raises CorruptBagError: with ``on_damage='raise'``, at a damaged chunk.
         """
-        wanted = {topics} if isinstance(topics, str) else set(topics) if topics else None
+        wanted = None if topics is None else {topics} if isinstance(topics, str) else set(topics)
         if not raw:
             for f in self._files:
                 for channel in f.channels.values():
                     if wanted is None or channel.topic in wanted:
                         self._decoder(f, channel)
         return self._iterate(wanted, raw, log_time_order)
+
+    def _decode(self, f: _FileIndex, channel: Any, data: bytes, log_time: int) -> Any:
+        decoder = self._decoder(f, channel)
+        if decoder is None:
+            return None
+        try:
+            return decoder(data)
+        except Exception as exc:  # rosbags raises assorted errors on malformed CDR
+            raise BagError(
+                f'{f.path}: the message on {channel.topic} at log time {log_time} does not '
+                f'decode as its schema says ({type(exc).__name__}: {exc}); read it with raw=True'
+            ) from exc
 
     def _iterate(self, wanted: set[str] | None, raw: bool, ordered: bool) -> Iterator[BagMessage]:
         chunks = [c for f in self._files for c in f.chunks if self._may_hold(f, c, wanted)]
@@ -346,7 +371,7 @@ class BagReader:
             channel = f.channels[cid]
             schema = f.schemas.get(channel.schema_id)
             typename = schema.name if schema is not None else ''
-            msg = None if raw else self._decoder(f, channel)(data)
+            msg = None if raw else self._decode(f, channel, data, log_time)
             yield BagMessage(channel.topic, typename, log_time, publish_time, data, msg)
 
     def _may_hold(self, f: _FileIndex, chunk: _Chunk, wanted: set[str] | None) -> bool:
@@ -409,19 +434,33 @@ class BagReader:
             return []
         return [(cid, log_time, publish_time, data)]
 
-    def _decoder(self, f: _FileIndex, channel: Any) -> Callable[[bytes], Any]:
+    def _decoder(self, f: _FileIndex, channel: Any) -> Callable[[bytes], Any] | None:
+        """The channel's decoder; ``None`` (messages given raw, warned once) where there is none.
+
+        :raises SchemaMismatchError: where the bag's schema of one of our types differs.
+        """
+        key = (str(f.path), channel.id)
+        if key in self._raw_only:
+            return None
         schema = f.schemas.get(channel.schema_id)
-        if schema is None:
-            raise BagError(
-                f'{f.path}: topic {channel.topic} has no schema in the bag; read it with raw=True'
+        try:
+            if schema is None:
+                raise _UndecodableError(
+                    f'{f.path}: topic {channel.topic} has no schema in the bag'
+                )
+            if channel.message_encoding != 'cdr':
+                raise _UndecodableError(
+                    f'{f.path}: topic {channel.topic} is encoded as '
+                    f'{channel.message_encoding!r}, not cdr'
+                )
+            text = schema.data.decode('utf-8', 'replace')
+            return _decoder_for(str(f.path), channel.topic, schema.name, schema.encoding, text)
+        except _UndecodableError as exc:
+            self._raw_only.add(key)
+            warnings.warn(
+                BagDecodeWarning(f'{exc}; its messages are given raw (msg=None)'), stacklevel=4
             )
-        if channel.message_encoding != 'cdr':
-            raise BagError(
-                f'{f.path}: topic {channel.topic} is encoded as {channel.message_encoding!r}, '
-                'not cdr; read it with raw=True'
-            )
-        text = schema.data.decode('utf-8', 'replace')
-        return _decoder_for(str(f.path), channel.topic, schema.name, schema.encoding, text)
+            return None
 
     def _damage(
         self,
@@ -460,21 +499,28 @@ class BagReader:
 def _decoder_for(
     path: str, topic: str, typename: str, encoding: str, text: str
 ) -> Callable[[bytes], Any]:
-    if typename in typestore().fielddefs:
-        diffs = _our_differences(typename, text, encoding)
-        if diffs:
+    name = normalize_typename(typename)
+    if name in typestore().fielddefs:
+        diffs = _our_differences(name, text, encoding)
+        if not diffs:
+
+            def ours(data: bytes) -> Any:
+                return cdr_deserialize(data, name)
+
+            return ours
+        if is_ours(name):
             raise SchemaMismatchError(path, topic, typename, list(diffs))
-
-        def ours(data: bytes) -> Any:
-            return cdr_deserialize(data, typename)
-
-        return ours
+        # A standard type as another distro defines it: decode it the way it was recorded.
     try:
-        store = foreign_typestore(((typename, encoding, text),))
+        store = foreign_typestore(typename, encoding, text)
     except ValueError as exc:
-        raise BagError(f'{path}: topic {topic}: {exc}; read it with raw=True') from exc
+        raise _UndecodableError(f'{path}: topic {topic}: {exc}') from exc
 
     def foreign(data: bytes) -> Any:
-        return store.deserialize_cdr(data, typename)
+        return store.deserialize_cdr(data, name)
 
     return foreign
+
+
+class _UndecodableError(BagError):
+    """A topic whose schema we cannot turn into a decoder; its messages are given raw."""

@@ -1,9 +1,11 @@
 """Compare a bag's schemas with our definitions, and decode types we do not define.
 
-A bag records each type's full ``ros2msg`` text. For a type our typestore knows, the bag's
-text must describe the same fields (names, types, order) and constants, or its CDR would be
-read wrongly; comments and whitespace may differ. A type we do not know is decoded with a
-typestore built from the bag's own text.
+A bag records each type's full ``ros2msg`` text. For a type of ``bilinear_aod_interfaces``, the
+bag's text must describe the same fields (names, types, order) and constants as our ``.msg``
+files, or its CDR would be read wrongly: a difference is an error. Comments and whitespace may
+differ. A standard type (``sensor_msgs``...) that differs from the Jazzy definition we carry
+(a bag from another distro) and a type we do not know at all are decoded with a typestore built
+from the bag's own text, which is what the recorder saw.
 """
 
 from __future__ import annotations
@@ -15,11 +17,36 @@ from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_
 from rosbags.typesys.base import Nodetype, TypesysError
 from rosbags.typesys.store import Typestore
 
-from bilinear_aod.interfaces import msgdef, typestore
+from bilinear_aod.interfaces import INTERFACES_PACKAGE, msgdef, typestore
 
-__all__ = ['foreign_typestore', 'parse_schema', 'schema_differences']
+__all__ = [
+    'foreign_typestore',
+    'is_ours',
+    'normalize_typename',
+    'parse_schema',
+    'schema_differences',
+]
 
 _Defs = dict[str, Any]
+
+
+def normalize_typename(typename: str) -> str:
+    """``pkg/msg/Name`` for the old ``pkg/Name`` form some bags record.
+
+    :param typename: a type name as a bag's schema names it.
+    :return: the full form.
+    """
+    parts = typename.split('/')
+    return f'{parts[0]}/msg/{parts[1]}' if len(parts) == 2 else typename
+
+
+def is_ours(typename: str) -> bool:
+    """Whether a type is one of ``bilinear_aod_interfaces``' (whose ``.msg`` files we own).
+
+    :param typename: full type name.
+    :return: ``True`` for ``bilinear_aod_interfaces/...``.
+    """
+    return typename.startswith(INTERFACES_PACKAGE + '/')
 
 
 def parse_schema(typename: str, text: str, encoding: str = 'ros2msg') -> _Defs:
@@ -65,7 +92,7 @@ def schema_differences(typename: str, text: str, encoding: str = 'ros2msg') -> l
     :return: one line per difference, naming type and field (``NextView.step: uint32 in our
         .msg, int32 in the bag``); empty where they agree or where we do not know the type.
     """
-    return list(_differences(typename, text, encoding))
+    return list(_differences(normalize_typename(typename), text, encoding))
 
 
 @cache
@@ -81,6 +108,7 @@ def _differences(typename: str, text: str, encoding: str) -> tuple[str, ...]:
         return (str(exc),)
     out: list[str] = []
     seen: set[str] = set()
+    here = 'our .msg' if is_ours(typename) else 'the Jazzy definition'
 
     def compare(name: str) -> None:
         if name in seen:
@@ -100,11 +128,11 @@ def _differences(typename: str, text: str, encoding: str) -> tuple[str, ...]:
             if field_name not in bag_map:
                 out.append(
                     f'{_short(name)}.{field_name}: field missing in the bag '
-                    f'(ours is {_type_text(node)} {field_name})'
+                    f'({here} has {_type_text(node)} {field_name})'
                 )
             elif bag_map[field_name] != node:
                 out.append(
-                    f'{_short(name)}.{field_name}: {_type_text(node)} in our .msg, '
+                    f'{_short(name)}.{field_name}: {_type_text(node)} in {here}, '
                     f'{_type_text(bag_map[field_name])} in the bag'
                 )
         for field_name, node in bag_fields:
@@ -123,7 +151,7 @@ def _differences(typename: str, text: str, encoding: str) -> tuple[str, ...]:
             if our_c.get(const) != bag_c.get(const):
                 a = '{}={!r}'.format(*our_c[const]) if const in our_c else 'absent'
                 b = '{}={!r}'.format(*bag_c[const]) if const in bag_c else 'absent'
-                out.append(f'{_short(name)}.{const}: constant {a} in our .msg, {b} in the bag')
+                out.append(f'{_short(name)}.{const}: constant {a} in {here}, {b} in the bag')
         for _, node in our_fields:
             for sub in _names(node):
                 compare(sub)
@@ -142,18 +170,41 @@ def _names(node: Any) -> list[str]:
 
 
 @cache
-def foreign_typestore(schemas: tuple[tuple[str, str, str], ...]) -> Typestore:
-    """A typestore for types we do not define, built from the bag's own schemas.
+def foreign_typestore(typename: str, encoding: str, text: str) -> Typestore:
+    """A typestore that decodes a type exactly as the bag's own schema text defines it.
 
-    :param schemas: (typename, encoding, text) of each schema to register.
-    :return: a typestore with the standard Jazzy types plus those schemas.
-    :raises ValueError: where a schema does not parse.
+    :param typename: the schema's type name.
+    :param encoding: ``ros2msg`` or ``ros2idl``.
+    :param text: the schema text, with the definitions of every nested type.
+    :return: a typestore holding those definitions (and the standard Jazzy types for any
+        nested type the text leaves out).
+    :raises ValueError: where the schema does not parse or cannot be registered.
     """
+    types = parse_schema(normalize_typename(typename), text, encoding)
+    complete = all(
+        n in types for _, fields in types.values() for _, t in fields for n in _names(t)
+    )
+    if complete:
+        try:
+            store = get_typestore(Stores.EMPTY)
+            store.register(types)
+            return store
+        except (TypesysError, KeyError, SyntaxError, NameError):
+            pass
     store = get_typestore(Stores.ROS2_JAZZY)
-    types: dict[str, Any] = {}
-    for typename, encoding, text in schemas:
-        for name, defs in parse_schema(typename, text, encoding).items():
-            if name not in store.fielddefs:
-                types[name] = defs
-    store.register(types)
+    missing = sorted(
+        {
+            n
+            for _, fields in types.values()
+            for _, t in fields
+            for n in _names(t)
+            if n not in types and n not in store.fielddefs
+        }
+    )
+    if missing:
+        raise ValueError(f'schema of {typename} uses undefined types {", ".join(missing)}')
+    try:
+        store.register({k: v for k, v in types.items() if k not in store.fielddefs})
+    except (TypesysError, KeyError, SyntaxError, NameError) as exc:
+        raise ValueError(f'schema of {typename} cannot be used for decoding: {exc}') from exc
     return store
