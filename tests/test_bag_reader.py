@@ -90,6 +90,7 @@ def test_topic_filter_reads_only_those_topics(tmp_path: Path) -> None:
         assert {m.topic for m in reader.messages(['/aod/image'], raw=True)} == {'/aod/image'}
         assert all(m.msg is None for m in reader.messages(['/aod/image'], raw=True))
         assert list(reader.messages(['/no/such/topic'])) == []
+        assert list(reader.messages([])) == []
 
 
 def test_log_time_order_across_overlapping_chunks(tmp_path: Path) -> None:

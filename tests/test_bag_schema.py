@@ -6,8 +6,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from bilinear_aod.episodes import BagReader, BagWriter, SchemaMismatchError, check_bag
+from bilinear_aod.episodes import (
+    BagDecodeWarning,
+    BagReader,
+    BagWriter,
+    SchemaMismatchError,
+    check_bag,
+)
 from bilinear_aod.episodes.schema import schema_differences
 from bilinear_aod.interfaces import cdr_serialize, msgdef, typestore
 
@@ -89,3 +96,52 @@ def test_a_changed_constant_is_a_difference() -> None:
     text = msgdef('bilinear_aod_interfaces/msg/EpisodeEvent').replace('END=2', 'END=7', 1)
     (diff,) = schema_differences('bilinear_aod_interfaces/msg/EpisodeEvent', text)
     assert diff.startswith('EpisodeEvent.END: constant')
+
+
+def test_a_standard_type_from_another_distro_is_read_with_the_bag_schema(tmp_path: Path) -> None:
+    # Like rcl_interfaces/msg/Log recorded under an older distro: not ours, so not an error.
+    text = 'string data\nuint32 extra\n'
+    store = get_typestore(Stores.EMPTY)
+    store.register(get_types_from_msg(text, 'std_msgs/msg/String'))
+    data = bytes(
+        store.serialize_cdr(
+            store.types['std_msgs/msg/String'](data='hi', extra=7), 'std_msgs/msg/String'
+        )
+    )
+    bag = tmp_path / 'bag'
+    with BagWriter(bag) as writer:
+        writer.add_topic('/chatter', 'std_msgs/msg/String', schema_text=text, type_hash='')
+        writer.write('/chatter', data, 1)
+    with BagReader(bag) as reader:
+        (m,) = list(reader.messages())
+    assert (m.msg.data, m.msg.extra) == ('hi', 7)
+    report = check_bag(bag)
+    assert report.ok
+    (warning,) = [p for p in report.all_problems if p.kind == 'schema']
+    assert warning.severity == 'warning' and 'String.extra' in warning.text
+
+
+def test_an_old_style_type_name_is_understood(tmp_path: Path) -> None:
+    bag = tmp_path / 'bag'
+    with BagWriter(bag) as writer:
+        writer.add_topic(
+            '/aod/next_view',
+            'bilinear_aod_interfaces/NextView',
+            schema_text=msgdef(NEXT_VIEW),
+            type_hash='',
+        )
+        writer.write('/aod/next_view', next_view(4), 1)
+    with BagReader(bag) as reader:
+        assert [m.msg.step for m in reader.messages()] == [4]
+
+
+def test_a_schema_that_does_not_parse_gives_raw_messages_and_a_warning(tmp_path: Path) -> None:
+    bag = tmp_path / 'bag'
+    with BagWriter(bag) as writer:
+        writer.add_topic('/odd', 'odd_msgs/msg/Odd', schema_text='uint32 [', type_hash='')
+        writer.write('/odd', b'\x00\x01\x00\x00abcd', 1)
+        writer.write('/aod/next_view', next_view(1), 2)
+    with BagReader(bag) as reader, pytest.warns(BagDecodeWarning, match='/odd'):
+        got = list(reader.messages())
+    assert got[0].msg is None and got[0].data == b'\x00\x01\x00\x00abcd'
+    assert got[1].msg.step == 1
