@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import os
 from pathlib import Path
 import signal
 import subprocess
@@ -82,8 +83,9 @@ def test_truncation_at_every_offset_is_reported_and_counted(tiny: bytes, tmp_pat
     layout = chunk_layout(tiny)
     assert len(layout) == 4
     path = tmp_path / 'cut.mcap'
-    for size in range(len(tiny)):
-        path.write_bytes(tiny[:size])
+    path.write_bytes(tiny)
+    for size in reversed(range(len(tiny))):
+        os.truncate(path, size)
         report = check_bag(path)  # never raises on damage
         assert not report.ok, size
         kinds = {p.kind for p in report.errors}
@@ -162,11 +164,14 @@ def test_a_flipped_byte_inside_a_chunk_names_the_chunk(tiny: bytes, tmp_path: Pa
 
 def test_a_flipped_byte_anywhere_is_detected(tiny: bytes, tmp_path: Path) -> None:
     path = tmp_path / 'flipped.mcap'
-    for offset in range(0, len(tiny), 3):
-        damaged = bytearray(tiny)
-        damaged[offset] ^= 0x55
-        path.write_bytes(bytes(damaged))
-        assert not check_bag(path).ok, offset
+    path.write_bytes(tiny)
+    with open(path, 'r+b', buffering=0) as f:
+        for offset in range(0, len(tiny), 3):
+            f.seek(offset)
+            f.write(bytes([tiny[offset] ^ 0x55]))
+            assert not check_bag(path).ok, offset
+            f.seek(offset)
+            f.write(tiny[offset : offset + 1])
 
 
 def test_check_and_salvage_never_modify_the_input(tiny: bytes, tmp_path: Path) -> None:
