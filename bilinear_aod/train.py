@@ -303,9 +303,13 @@ def _resolve_dqn(dqn: DQNConfig, episodes: int) -> DQNConfig:
 
 
 def _check_resume_configs(
-    path: Path, saved: DQNConfig, saved_net: QNetConfig, dqn: DQNConfig | None, net: QNetConfig
+    path: Path,
+    saved: DQNConfig,
+    saved_net: QNetConfig,
+    dqn: DQNConfig | None,
+    net: QNetConfig | None,
 ) -> None:
-    if net != saved_net:
+    if net is not None and net != saved_net:
         raise CheckpointMismatchError(path, 'net', net.to_dict(), saved_net.to_dict())
     if dqn is None:
         return
@@ -385,8 +389,8 @@ def train(
     :param dqn: DQN settings (default :class:`DQNConfig`); ``per_beta_anneal_episodes=None``
         becomes ``config.episodes``. On resume, ``None`` means the saved settings, and given
         settings must equal them.
-    :param net: network options (default :class:`QNetConfig`); on resume they must equal the
-        saved ones.
+    :param net: network options (default :class:`QNetConfig`); on resume, ``None`` means the
+        saved options, and given options must equal them.
     :param config: run settings (default :class:`TrainConfig`).
     :param eval_callback: called every ``config.eval_every`` episodes (see
         :func:`make_greedy_eval`).
@@ -413,16 +417,15 @@ def train(
     csv_log = eval_log = None
     try:
         obs_shape, n_actions = env_spaces(environment)
-        net_cfg = net or QNetConfig()
         resumed = resume and ckpt.exists()
         if resumed:
             agent, saved = load_agent(
                 run_dir, task=task, obs_shape=obs_shape, n_actions=n_actions, device=device
             )
-            _check_resume_configs(ckpt, saved.dqn, saved.net, dqn, net_cfg)
+            _check_resume_configs(ckpt, saved.dqn, saved.net, dqn, net)
         else:
             dqn_cfg = _resolve_dqn(dqn or DQNConfig(), cfg.episodes)
-            agent = DQNAgent(dqn_cfg, net_cfg, obs_shape, n_actions, device=device)
+            agent = DQNAgent(dqn_cfg, net or QNetConfig(), obs_shape, n_actions, device=device)
         if cfg.torch_threads is not None:
             torch.set_num_threads(cfg.torch_threads)
         run_dir.mkdir(parents=True, exist_ok=True)

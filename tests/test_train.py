@@ -5,12 +5,12 @@ from __future__ import annotations
 import csv
 import shutil
 
-from _fake_envs import CorridorEnv, CueEnv
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
+from _fake_envs import CorridorEnv, CueEnv
 from bilinear_aod.agents import CheckpointMismatchError, DQNAgent, DQNConfig, load_policy
 from bilinear_aod.agents.checkpoint import CHECKPOINT_FILE, CONFIG_FILE
 from bilinear_aod.nets import QNetConfig
@@ -179,7 +179,10 @@ def test_resume_with_replay_continues_exactly(tmp_path):
 def test_resume_without_replay_continues_counters_and_schedules(tmp_path):
     _run(tmp_path, episodes=6)
     dqn = _dqn()
-    resumed = _run(tmp_path, episodes=9, resume=True)
+    config = TrainConfig(episodes=9, progress=False, tensorboard=False)
+    # no dqn or net given: the saved settings are used
+    resumed = train(CorridorEnv, tmp_path, task='corridor', config=config, resume=True)
+    assert resumed.agent.config == dqn and resumed.agent.net_config == TINY_NET
     rows = _rows(tmp_path / EPISODES_CSV)
     assert [int(r['episode']) for r in rows] == list(range(1, 10))
     assert float(rows[6]['charts/epsilon']) == pytest.approx(

@@ -503,4 +503,4 @@ def load_policy(
         raise CheckpointMismatchError(
             loaded.path, 'architecture', f'{cfg.net.kind} network of config', str(exc)[:300]
         ) from exc
-    return GreedyPolicy(net, device)
+    return GreedyPolicy(net.eval(), device)

@@ -188,13 +188,13 @@ class GreedyPolicy:
     Used by evaluation and the policy node; get one from
     :func:`bilinear_aod.agents.checkpoint.load_policy` or :meth:`DQNAgent.greedy_policy`.
 
-    :param net: the Q-network (put in eval mode; not copied).
+    :param net: the Q-network (not copied; its train/eval mode is left as it is).
     :param device: where it runs.
     """
 
     def __init__(self, net: DuelingQNet, device: str | torch.device = 'cpu') -> None:
         self.device = torch.device(device)
-        self.net = net.to(self.device).eval()
+        self.net = net.to(self.device)
         self.obs_shape = net.obs_shape
         self.n_actions = net.n_actions
 
@@ -329,8 +329,7 @@ class DQNAgent:
     def greedy_policy(self) -> GreedyPolicy:
         """A greedy policy that shares (does not copy) the online network.
 
-        :return: the policy; it sees later updates. It sets the network to eval mode, which
-            changes nothing for these networks (no dropout or batch norm).
+        :return: the policy; it sees later updates.
         """
         return GreedyPolicy(self.online, self.device)
 
