@@ -1,0 +1,182 @@
+"""The Gymnasium envs: API compliance, the paper's rewards, observations, reproducibility."""
+
+from __future__ import annotations
+
+from gymnasium.utils.env_checker import check_env
+import numpy as np
+import pytest
+
+from bilinear_aod.envs import make_aod_env, make_gridworld_env
+from bilinear_aod.envs.gridworld import layout, layout_text, shortest_path_length
+from bilinear_aod.envs.observation import FOUND_LEVEL, PENDING_LEVEL
+
+
+@pytest.mark.parametrize('variant', ['map', 'mop1', 'mop2'])
+def test_aod_env_passes_the_checker(synth_root, variant):
+    env = make_aod_env(synth_root, variant=variant, seed=0)
+    check_env(env, skip_render_check=True)
+    assert env.observation_space.shape == ((6 if variant == 'mop2' else 3), 64, 64)
+    assert env.action_space.n == (16 if variant == 'map' else 4)
+
+
+@pytest.mark.parametrize('size', [10, 20])
+def test_gridworld_passes_the_checker(size):
+    check_env(make_gridworld_env(size), skip_render_check=True)
+
+
+def _rollout(env, seed, actions):
+    obs, info = env.reset(seed=seed)
+    out = [(obs, info['scene_id'], info['view_index'])]
+    for a in actions:
+        obs, r, term, trunc, info = env.step(a)
+        out.append((obs, r, term, trunc, info['view_index']))
+        if term or trunc:
+            obs, info = env.reset()
+    return out
+
+
+def test_aod_env_is_reproducible_under_a_seed(synth_root):
+    actions = np.random.default_rng(1).integers(16, size=60)
+    a = _rollout(make_aod_env(synth_root), 5, actions)
+    b = _rollout(make_aod_env(synth_root), 5, actions)
+    for x, y in zip(a, b):
+        assert np.array_equal(x[0], y[0])
+        assert x[1:] == y[1:]
+    c = _rollout(make_aod_env(synth_root), 6, actions)
+    assert any(x[1:] != y[1:] for x, y in zip(a, c))
+
+
+def test_success_gives_plus_one_and_ends(synth_root):
+    env = make_aod_env(synth_root, variant='map')
+    task = env.task('000001')
+    start = int(task.start_views()[0])
+    env.reset(options={'scene_id': '000001', 'start_view': start})
+    steps = 0
+    while True:
+        view, found = env.state
+        obs, r, term, trunc, info = env.step(task.oracle_action(view, found))
+        steps += 1
+        if term or trunc:
+            break
+        assert r == 0.0
+    assert term and not trunc and r == 1.0 and info['success']
+    assert steps == task.oracle_length(start)
+    assert info['identified'] == [True]
+
+
+def test_failure_gives_minus_one_at_the_limit(synth_root):
+    env = make_aod_env(synth_root, variant='map', max_actions=3)
+    task = env.task('000001')
+    # Start where the target is far, and stand still against the bottom edge.
+    far = max(task.start_views(), key=lambda v: task.oracle_length(int(v)))
+    env.reset(options={'scene_id': '000001', 'start_view': int(far)})
+    rewards = []
+    for _ in range(3):
+        _, r, term, trunc, info = env.step(12)  # down 1
+        rewards.append(r)
+    assert rewards == [0.0, 0.0, -1.0]
+    assert trunc and not term and info['success'] is False
+
+
+def test_start_view_options_are_checked(synth_root):
+    env = make_aod_env(synth_root)
+    task = env.task('000002')
+    identified = int(np.flatnonzero(task.identifiable[0])[0])
+    with pytest.raises(ValueError, match='already identified'):
+        env.reset(options={'scene_id': '000002', 'start_view': identified})
+    with pytest.raises(IndexError):
+        env.reset(options={'scene_id': '000002', 'start_view': 500})
+    with pytest.raises(KeyError, match='not in this env'):
+        env.reset(options={'scene_id': '999999'})
+    env.reset()
+    with pytest.raises(ValueError, match='outside'):
+        env.step(16)
+
+
+def test_mop_counts_targets_found_along_the_way(synth_root):
+    env = make_aod_env(synth_root, variant='mop1')
+    task = env.task('000001')
+    start = int(task.start_views()[3])
+    obs, info = env.reset(options={'scene_id': '000001', 'start_view': start})
+    found = list(info['identified'])
+    done = False
+    while not done:
+        view, bits = env.state
+        _, r, term, trunc, info = env.step(task.oracle_action(view, bits))
+        assert all(b or not a for a, b in zip(found, info['identified']))  # never forgotten
+        found = info['identified']
+        done = term or trunc
+    assert term and all(found)
+
+
+def test_mop2_box_channels(synth_root):
+    env = make_aod_env(synth_root, variant='mop2')
+    task = env.task('000001')
+    # A view where target 1 is visible but not yet identified, and one where it is found.
+    scene = task.scene
+    seen_but_not_found = next(
+        v
+        for v in task.start_views()
+        if scene.px_count_visib(int(v), 1) >= 20 and not task.identifiable[0, v]
+    )
+    obs, _ = env.reset(options={'scene_id': '000001', 'start_view': int(seen_but_not_found)})
+    assert obs.shape[0] == 6
+    assert set(np.unique(obs[3])) == {0, PENDING_LEVEL}
+    box_area = (obs[3] > 0).mean()
+    mask_area = scene.visible_mask(int(seen_but_not_found), 1).mean()
+    assert box_area >= 0.5 * mask_area
+    env2 = make_aod_env(synth_root, variant='mop2', start_views='all')
+    found_view = int(np.flatnonzero(task.identifiable[0])[0])
+    obs, info = env2.reset(options={'scene_id': '000001', 'start_view': found_view})
+    assert info['identified'][0]
+    assert FOUND_LEVEL in set(np.unique(obs[3]))
+
+
+def test_observations_are_fresh_arrays(synth_root):
+    env = make_aod_env(synth_root, seed=0)
+    obs, _ = env.reset(options={'scene_id': '000001', 'start_view': 0})
+    obs[:] = 0
+    again, _ = env.reset(options={'scene_id': '000001', 'start_view': 0})
+    assert again.any()
+
+
+def test_gridworld_rewards():
+    env = make_gridworld_env(10)
+    obs, info = env.reset(seed=0)
+    assert info['position'] == (0, 0)
+    _, r, term, trunc, info = env.step(0)  # left into the border
+    assert r == pytest.approx(-0.1) and info['bumped'] and info['position'] == (0, 0)
+    walls, start, goal = layout(10)
+    # Walk a shortest path with BFS to reach the goal.
+    from collections import deque
+
+    prev = {start: None}
+    queue = deque([start])
+    moves = {(0, -1): 0, (0, 1): 1, (-1, 0): 2, (1, 0): 3}
+    while queue:
+        cell = queue.popleft()
+        for (dr, dc), _ in moves.items():
+            n = (cell[0] + dr, cell[1] + dc)
+            if 0 <= n[0] < 10 and 0 <= n[1] < 10 and not walls[n] and n not in prev:
+                prev[n] = cell
+                queue.append(n)
+    path = [goal]
+    while prev[path[-1]] is not None:
+        path.append(prev[path[-1]])
+    path.reverse()
+    env.reset()
+    for a, b in zip(path, path[1:]):
+        _, r, term, trunc, _ = env.step(moves[(b[0] - a[0], b[1] - a[1])])
+    assert term and r == 1.0
+    assert len(path) - 1 == shortest_path_length(walls, start, goal)
+
+
+def test_gridworld_limit_and_pixels():
+    env = make_gridworld_env(10, max_steps=4)
+    obs, _ = env.reset()
+    assert obs.shape == (3, 64, 64) and obs.dtype == np.uint8
+    assert (obs[:, 0, 0] == 255).all()  # the agent is white, top-left
+    rewards = [env.step(0)[1] for _ in range(4)]
+    assert rewards[-1] == pytest.approx(-0.1)
+    layout_lines = layout_text(20).splitlines()
+    assert len(layout_lines) == 20 and layout_lines[0][0] == 'S' and layout_lines[-1][-1] == 'G'
