@@ -338,24 +338,31 @@ def render(
             continue
         y0, y1 = min(r[0] for r in live), max(r[1] for r in live)
         x0, x1 = min(r[2] for r in live), max(r[3] for r in live)
-        t_o = np.full((y1 - y0, x1 - x0), np.inf, dtype=_F)
-        p_o = np.full((y1 - y0, x1 - x0), -1, dtype=np.int32)
-        for j, (p, r) in enumerate(zip(obj.parts, rects)):
-            if r is None:
-                continue
-            py0, py1, px0, px1 = r
+        if len(live) == 1:  # one visible part (most objects): no per-object buffer needed
+            j = next(k for k, r in enumerate(rects) if r is not None)
+            p = obj.parts[j]
             hit = _hit_box if p.kind == 'box' else _hit_cylinder
-            t = hit(p, o, rays[py0:py1, px0:px1])
-            sub_t = t_o[py0 - y0 : py1 - y0, px0 - x0 : px1 - x0]
-            closer = t < sub_t
-            sub_t[closer] = t[closer]
-            p_o[py0 - y0 : py1 - y0, px0 - x0 : px1 - x0][closer] = first[i] + j
+            t_o = hit(p, o, rays[y0:y1, x0:x1])
+            p_o = np.int32(first[i] + j)
+        else:
+            t_o = np.full((y1 - y0, x1 - x0), np.inf, dtype=_F)
+            p_o = np.full((y1 - y0, x1 - x0), -1, dtype=np.int32)
+            for j, (p, r) in enumerate(zip(obj.parts, rects)):
+                if r is None:
+                    continue
+                py0, py1, px0, px1 = r
+                hit = _hit_box if p.kind == 'box' else _hit_cylinder
+                t = hit(p, o, rays[py0:py1, px0:px1])
+                sub_t = t_o[py0 - y0 : py1 - y0, px0 - x0 : px1 - x0]
+                closer = t < sub_t
+                sub_t[closer] = t[closer]
+                p_o[py0 - y0 : py1 - y0, px0 - x0 : px1 - x0][closer] = first[i] + j
         full[i] = int(np.isfinite(t_o).sum())
         z_sub = zbuf[y0:y1, x0:x1]
         closer = t_o < z_sub
         z_sub[closer] = t_o[closer]
         label[y0:y1, x0:x1][closer] = i
-        prim[y0:y1, x0:x1][closer] = p_o[closer]
+        prim[y0:y1, x0:x1][closer] = p_o if p_o.ndim == 0 else p_o[closer]
     if only is not None and not shade:
         counts = np.bincount(label[label >= 0].ravel(), minlength=len(objects))
         return RenderedView(np.zeros((h, w, 3), np.uint8), zbuf, label, full, counts)

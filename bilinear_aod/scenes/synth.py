@@ -421,15 +421,15 @@ def _write_scene(folder: Path, objects: list[SceneObject], cfg: SynthConfig, num
                 {'cam_R_m2c': _fmt(R_m2c, 8), 'cam_t_m2c': _fmt(t_m2c, 4), 'obj_id': obj.obj_id}
             )
             mask = view.label == inst
-            ys, xs = np.nonzero(mask)
+            rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
             bbox = (
                 [
-                    int(xs.min()),
-                    int(ys.min()),
-                    int(xs.max() - xs.min() + 1),
-                    int(ys.max() - ys.min() + 1),
+                    int(cols[0]),
+                    int(rows[0]),
+                    int(cols[-1] - cols[0] + 1),
+                    int(rows[-1] - rows[0] + 1),
                 ]
-                if xs.size
+                if rows.size
                 else [-1, -1, -1, -1]
             )
             info.append(
@@ -441,7 +441,7 @@ def _write_scene(folder: Path, objects: list[SceneObject], cfg: SynthConfig, num
                     'visib_fract': round(float(frac[inst]), 6),
                 }
             )
-            if xs.size:  # no file for an instance with no visible pixel (the loader knows)
+            if rows.size:  # no file for an instance with no visible pixel (the loader knows)
                 cv2.imwrite(
                     str(folder / 'mask_visib' / f'{name}_{inst:06d}.png'),
                     mask.astype(np.uint8) * 255,
