@@ -261,3 +261,10 @@ def test_environment_contract_is_checked(tmp_path):
     with pytest.raises(ValueError, match='uint8'):
         _run(tmp_path, env=FloatEnv)
     assert not (tmp_path / CHECKPOINT_FILE).exists()
+
+
+@pytest.mark.parametrize('env_cls', [CueEnv, CorridorEnv])
+def test_fake_envs_follow_the_gymnasium_api(env_cls):
+    from gymnasium.utils.env_checker import check_env
+
+    check_env(env_cls(), skip_render_check=True)
