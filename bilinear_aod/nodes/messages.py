@@ -1,0 +1,279 @@
+"""Builders of the graph's messages (typestore objects) and small helpers to read them.
+
+Every node builds its output through these functions, so that the fields the episode assembler
+relies on (stamps, episode ids, steps) are filled the same way everywhere.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from bilinear_aod.interfaces import typestore
+
+__all__ = [
+    'ABORTED',
+    'END',
+    'ERROR',
+    'START',
+    'STEP',
+    'box_tuple',
+    'detection',
+    'episode_event',
+    'header',
+    'image',
+    'image_array',
+    'next_view',
+    'oriented_box',
+    'stamp_ns',
+    'view_request',
+    'viewpoint',
+]
+
+_PKG = 'bilinear_aod_interfaces/msg/'
+
+START, STEP, END, ERROR, ABORTED = 0, 1, 2, 3, 4
+"""``EpisodeEvent`` event codes (the constants of ``EpisodeEvent.msg``)."""
+
+
+def _types() -> dict[str, Any]:
+    return typestore().types
+
+
+def header(stamp: int, frame_id: str = '') -> Any:
+    """A ``std_msgs/msg/Header``.
+
+    :param stamp: nanoseconds since the epoch.
+    :param frame_id: the frame.
+    :return: the header.
+    """
+    T = _types()
+    time = T['builtin_interfaces/msg/Time'](
+        sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000
+    )
+    return T['std_msgs/msg/Header'](stamp=time, frame_id=frame_id)
+
+
+def stamp_ns(msg: Any) -> int:
+    """The header stamp of a message, in nanoseconds.
+
+    :param msg: any message with a ``header``.
+    :return: ``sec * 1e9 + nanosec``.
+    """
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
+def image(pixels: np.ndarray, stamp: int, frame_id: str = 'camera') -> Any:
+    """A ``sensor_msgs/msg/Image`` (``rgb8``) whose ``data`` is one buffer.
+
+    :param pixels: ``(H, W, 3)`` uint8 RGB.
+    :param stamp: header stamp, nanoseconds.
+    :param frame_id: header frame.
+    :return: the image message.
+    :raises ValueError: for an array that is not ``(H, W, 3)`` uint8.
+    """
+    if pixels.ndim != 3 or pixels.shape[2] != 3 or pixels.dtype != np.uint8:
+        raise ValueError(f'expected an (H, W, 3) uint8 image, got {pixels.shape} {pixels.dtype}')
+    height, width = int(pixels.shape[0]), int(pixels.shape[1])
+    return _types()['sensor_msgs/msg/Image'](
+        header=header(stamp, frame_id),
+        height=height,
+        width=width,
+        encoding='rgb8',
+        is_bigendian=0,
+        step=3 * width,
+        data=np.ascontiguousarray(pixels).reshape(-1),
+    )
+
+
+def image_array(msg: Any) -> np.ndarray:
+    """The pixels of an ``rgb8`` image message as ``(H, W, 3)`` uint8, without a copy.
+
+    :param msg: the image message (``data`` a numpy array, bytes or any buffer).
+    :return: the pixels.
+    :raises ValueError: for another encoding or data too short for the size.
+    """
+    from bilinear_aod.episodes.transitions import image_array as _decode
+
+    return _decode(msg)
+
+
+def viewpoint(
+    stamp: int,
+    *,
+    episode_id: str,
+    step: int,
+    scene_id: str,
+    index: int,
+    elevation_deg: float,
+    azimuth_deg: float,
+    image_id: int,
+    frame_id: str = 'camera',
+) -> Any:
+    """A ``Viewpoint``: where the camera is, with the stamp of its image.
+
+    :return: the message.
+    """
+    return _types()[_PKG + 'Viewpoint'](
+        header=header(stamp, frame_id),
+        episode_id=episode_id,
+        step=int(step),
+        scene_id=scene_id,
+        index=int(index),
+        elevation_deg=float(elevation_deg),
+        azimuth_deg=float(azimuth_deg),
+        image_id=int(image_id),
+    )
+
+
+def view_request(stamp: int, *, episode_id: str, step: int, scene_id: str, index: int) -> Any:
+    """A ``ViewRequest`` for one view of one scene.
+
+    :return: the message.
+    """
+    return _types()[_PKG + 'ViewRequest'](
+        header=header(stamp),
+        episode_id=episode_id,
+        step=int(step),
+        scene_id=scene_id,
+        index=int(index),
+    )
+
+
+def next_view(
+    stamp: int,
+    *,
+    episode_id: str,
+    step: int,
+    scene_id: str,
+    current_index: int,
+    action_id: int,
+    direction: int,
+    step_size: int,
+    requested_index: int,
+    q_values: Sequence[float] | np.ndarray = (),
+) -> Any:
+    """A ``NextView``: the action taken and the view it leads to.
+
+    :return: the message.
+    """
+    return _types()[_PKG + 'NextView'](
+        header=header(stamp),
+        episode_id=episode_id,
+        step=int(step),
+        scene_id=scene_id,
+        current_index=int(current_index),
+        action_id=int(action_id),
+        direction=int(direction),
+        step_size=int(step_size),
+        requested_index=int(requested_index),
+        q_values=np.asarray(q_values, dtype=np.float32).reshape(-1),
+    )
+
+
+def oriented_box(box: Sequence[float]) -> Any:
+    """An ``OrientedBox`` from ``(cx, cy, w, h, angle_deg)``.
+
+    :param box: the box in pixels.
+    :return: the message.
+    """
+    cx, cy, w, h, angle = (float(v) for v in box)
+    return _types()[_PKG + 'OrientedBox'](
+        center_x=cx, center_y=cy, width=w, height=h, angle_deg=angle
+    )
+
+
+def box_tuple(msg: Any) -> tuple[float, float, float, float, float]:
+    """An ``OrientedBox`` as ``(cx, cy, w, h, angle_deg)``.
+
+    :param msg: the box message.
+    :return: the tuple.
+    """
+    return (
+        float(msg.center_x),
+        float(msg.center_y),
+        float(msg.width),
+        float(msg.height),
+        float(msg.angle_deg),
+    )
+
+
+def detection(
+    stamp: int,
+    *,
+    episode_id: str,
+    step: int,
+    scene_id: str,
+    view_index: int,
+    object_ids: Sequence[int],
+    scores: Sequence[float],
+    identified: Sequence[bool],
+    boxes: Sequence[Sequence[float]],
+    threshold: float,
+    frame_id: str = 'camera',
+) -> Any:
+    """A ``Detection``: one entry per object annotated at the view.
+
+    :return: the message.
+    """
+    return _types()[_PKG + 'Detection'](
+        header=header(stamp, frame_id),
+        episode_id=episode_id,
+        step=int(step),
+        scene_id=scene_id,
+        view_index=int(view_index),
+        object_ids=np.asarray(object_ids, dtype=np.uint16).reshape(-1),
+        scores=np.asarray(scores, dtype=np.float32).reshape(-1),
+        identified=np.asarray(identified, dtype=bool).reshape(-1),
+        boxes=[oriented_box(b) for b in boxes],
+        threshold=float(threshold),
+    )
+
+
+def episode_event(
+    stamp: int,
+    event: int,
+    *,
+    episode_id: str,
+    scene_id: str = '',
+    target_ids: Sequence[int] = (),
+    step: int = 0,
+    view_index: int = 0,
+    action_id: int = 0,
+    reward: float = 0.0,
+    identified: Sequence[bool] | None = None,
+    success: bool = False,
+    path_length: int = 0,
+    policy: str = '',
+    message: str = '',
+) -> Any:
+    """An ``EpisodeEvent``.
+
+    :param stamp: header stamp, nanoseconds.
+    :param event: :data:`START`, :data:`STEP`, :data:`END`, :data:`ERROR` or :data:`ABORTED`.
+    :return: the message.
+    """
+    targets = np.asarray(target_ids, dtype=np.uint16).reshape(-1)
+    flags = (
+        np.zeros(targets.size, dtype=bool)
+        if identified is None
+        else np.asarray(identified, dtype=bool).reshape(-1)
+    )
+    return _types()[_PKG + 'EpisodeEvent'](
+        header=header(stamp),
+        episode_id=episode_id,
+        event=int(event),
+        scene_id=scene_id,
+        target_ids=targets,
+        step=int(step),
+        view_index=int(view_index) & 0xFFFF,
+        action_id=int(action_id),
+        reward=float(reward),
+        identified=flags,
+        success=bool(success),
+        path_length=int(path_length),
+        policy=policy,
+        message=message,
+    )

@@ -1,0 +1,233 @@
+"""Node parameters: typed dataclasses, read from ROS 2 parameter files and ``key=value`` pairs.
+
+Every node's parameters are one ``@dataclass`` whose fields are ``bool``, ``int``, ``float`` or
+``str`` (the scalar ROS 2 parameter types; "none" is spelled ``''`` or ``0``), each with a
+docstring. :func:`param_specs` lists them with their docstrings (read from the source, so that
+the rclpy shell can put them in ``ParameterDescriptor(description=...)`` and the docs can
+list them); :func:`build_params` makes the dataclass from values of any origin, checking types
+and rejecting unknown keys; :func:`load_params_file` reads the ``ros__parameters`` of one
+node from a parameter file in the layout ``ros2 run --params-file`` takes::
+
+    policy:                 # or /aod/policy, or /** for every node
+      ros__parameters:
+        behaviour: oracle
+        episodes: 10
+"""
+
+from __future__ import annotations
+
+import ast
+from collections.abc import Iterable, Mapping
+import dataclasses
+from dataclasses import dataclass
+from functools import cache
+import inspect
+from pathlib import Path
+import textwrap
+import typing
+from typing import Any, TypeVar
+
+import yaml
+
+from bilinear_aod.nodes.errors import ParamError
+
+__all__ = [
+    'PARAM_TYPES',
+    'ParamSpec',
+    'build_params',
+    'load_params_file',
+    'param_specs',
+    'parse_assignments',
+]
+
+P = TypeVar('P')
+
+PARAM_TYPES: tuple[type, ...] = (bool, int, float, str)
+"""The field types a parameter dataclass may use (ROS 2 scalar parameter types)."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter of a node."""
+
+    name: str
+    """Field name, which is also the ROS parameter name."""
+    type: type
+    """``bool``, ``int``, ``float`` or ``str``."""
+    default: Any
+    """The default value."""
+    description: str
+    """The field's docstring, on one line."""
+
+
+def _field_docs(cls: type) -> dict[str, str]:
+    try:
+        source = textwrap.dedent(inspect.getsource(cls))
+    except (OSError, TypeError):  # no source (frozen app): descriptions stay empty
+        return {}
+    body = ast.parse(source).body[0]
+    assert isinstance(body, ast.ClassDef)
+    docs: dict[str, str] = {}
+    items = body.body
+    for node, after in zip(items, items[1:]):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(after, ast.Expr)
+            and isinstance(after.value, ast.Constant)
+            and isinstance(after.value.value, str)
+        ):
+            docs[node.target.id] = ' '.join(after.value.value.split())
+    return docs
+
+
+@cache
+def param_specs(cls: type) -> tuple[ParamSpec, ...]:
+    """The parameters of a parameter dataclass, in field order.
+
+    :param cls: the dataclass.
+    :return: one :class:`ParamSpec` per field.
+    :raises TypeError: for a field whose type is not a ROS scalar parameter type, or that has
+        no default.
+    """
+    hints = typing.get_type_hints(cls)
+    docs = _field_docs(cls)
+    specs = []
+    for f in dataclasses.fields(cls):
+        kind = hints[f.name]
+        if kind not in PARAM_TYPES:
+            raise TypeError(f'{cls.__name__}.{f.name}: {kind!r} is not a ROS parameter type')
+        if f.default is dataclasses.MISSING:
+            raise TypeError(f'{cls.__name__}.{f.name} needs a default (ROS parameters have one)')
+        specs.append(ParamSpec(f.name, kind, f.default, docs.get(f.name, '')))
+    return tuple(specs)
+
+
+def _coerce(node: str, spec: ParamSpec, value: Any) -> Any:
+    kind = spec.type
+    ok = (
+        isinstance(value, bool)
+        if kind is bool
+        else (isinstance(value, int) and not isinstance(value, bool))
+        if kind is int
+        else (isinstance(value, int | float) and not isinstance(value, bool))
+        if kind is float
+        else isinstance(value, str)
+    )
+    if not ok:
+        hint = ''
+        if kind is str and isinstance(value, int | float | bool):
+            hint = " (quote it in YAML: '000001' is a string, 000001 a number)"
+        raise ParamError(
+            node,
+            f'parameter {spec.name!r} must be a {kind.__name__}, got {value!r} '
+            f'({type(value).__name__}){hint}',
+        )
+    return float(value) if kind is float else value
+
+
+def build_params(cls: type[P], values: Mapping[str, Any], node: str = '') -> P:
+    """Make a parameter dataclass from values, checking names and types.
+
+    :param cls: the dataclass.
+    :param values: parameter name -> value (YAML-typed: ``bool``, ``int``, ``float``, ``str``;
+        an ``int`` is accepted for a ``float``).
+    :param node: node name, for the messages.
+    :return: the dataclass, defaults where a value is not given.
+    :raises ParamError: for an unknown name or a value of the wrong type (and whatever the
+        dataclass's own checks raise, as a :class:`ParamError`).
+    """
+    node = node or cls.__name__
+    specs = {s.name: s for s in param_specs(cls)}
+    unknown = sorted(set(values) - set(specs))
+    if unknown:
+        raise ParamError(
+            node,
+            f'unknown parameter{"s" if len(unknown) > 1 else ""} {", ".join(unknown)}; '
+            f'known: {", ".join(specs)}',
+        )
+    kwargs = {name: _coerce(node, specs[name], value) for name, value in values.items()}
+    try:
+        return cls(**kwargs)
+    except ValueError as exc:
+        raise ParamError(node, str(exc)) from exc
+
+
+def parse_assignments(cls: type, items: Iterable[str], node: str = '') -> dict[str, Any]:
+    """Parse ``key=value`` strings (``--param``) into typed values.
+
+    Values are YAML-parsed as ``ros2 run -p key:=value`` does, except for ``str`` parameters,
+    which take the text as it is (so that ``scenes=000001`` stays a string).
+
+    :param cls: the parameter dataclass (for the types).
+    :param items: ``key=value`` strings (``key:=value`` is accepted too).
+    :param node: node name, for the messages.
+    :return: name -> value.
+    :raises ParamError: for a malformed item or an unknown key.
+    """
+    node = node or cls.__name__
+    specs = {s.name: s for s in param_specs(cls)}
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition(':=') if ':=' in item else item.partition('=')
+        key = key.strip()
+        if not sep or not key:
+            raise ParamError(node, f'expected key=value, got {item!r}')
+        spec = specs.get(key)
+        if spec is None:
+            raise ParamError(node, f'unknown parameter {key!r}; known: {", ".join(specs)}')
+        if spec.type is str:
+            out[key] = text
+            continue
+        try:
+            out[key] = yaml.safe_load(text) if text.strip() else text
+        except yaml.YAMLError as exc:
+            raise ParamError(node, f'{key}: cannot parse {text!r}: {exc}') from None
+    return out
+
+
+def _node_matches(key: str, node: str, namespace: str) -> bool:
+    key = str(key)
+    if key in ('/**', '**'):
+        return True
+    full = f'{namespace.rstrip("/")}/{node}'
+    return key in (node, full, full.lstrip('/'), f'/{node}') or key == f'/**/{node}'
+
+
+def load_params_file(path: str | Path, node: str, namespace: str = '/aod') -> dict[str, Any]:
+    """The parameters of one node from a ROS 2 parameter file.
+
+    Sections whose key is the node name, its full name (``/aod/policy``) or ``/**`` apply, in
+    file order (later ones win).
+
+    :param path: the YAML file.
+    :param node: the node name.
+    :param namespace: the node's namespace.
+    :return: parameter name -> value (maybe empty).
+    :raises ParamError: for a file that is not in the ``ros__parameters`` layout.
+    """
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text(encoding='utf-8'))
+    except (OSError, yaml.YAMLError) as exc:
+        raise ParamError(node, f'cannot read parameter file {path}: {exc}') from None
+    if data is None:
+        return {}
+    if not isinstance(data, Mapping):
+        raise ParamError(node, f'{path}: expected "<node name>: ros__parameters: {{...}}"')
+    out: dict[str, Any] = {}
+    for key, section in data.items():
+        if not _node_matches(str(key), node, namespace):
+            continue
+        if not isinstance(section, Mapping) or not isinstance(
+            section.get('ros__parameters', {}), Mapping
+        ):
+            raise ParamError(node, f'{path}: section {key!r} needs a ros__parameters mapping')
+        params = section.get('ros__parameters') or {}
+        for name, value in params.items():
+            if isinstance(value, Mapping):
+                raise ParamError(
+                    node, f'{path}: nested parameter {key}.{name} is not a parameter of {node}'
+                )
+            out[str(name)] = value
+    return out

@@ -1,0 +1,876 @@
+"""The policy node: runs a schedule of episodes, turning each view and detection into a move.
+
+Per episode ``E`` (the protocol :mod:`bilinear_aod.episodes.transitions` rebuilds)::
+
+    /aod/episode       START  step 0, scene, targets, start view, behaviour name
+    /aod/view_request  step 0, the start view
+        ... /aod/image + /aod/viewpoint + /aod/detection for (E, 0) arrive
+    /aod/next_view     step 1: current_index, action_id, direction, step_size,
+                       requested_index, Q-values
+        ... the view and detection for (E, 1) arrive
+    /aod/episode       STEP   step 1: action_id, reward, identified flags
+    ...
+    /aod/episode       END    success, path_length     (or ERROR / ABORTED)
+
+Targets count as found once a detection of some view of the episode flags them identified
+(MOP); the episode succeeds when all are found, and fails after ``max_actions`` actions. The
+observation is built with :func:`bilinear_aod.envs.observation.make_observation` from the
+received image (and, for MOP2, the targets' boxes from the detection), exactly as the
+Gymnasium env builds it, so a policy acts the same in the env and in the graph.
+
+Behaviours: ``checkpoint`` (a trained run folder, greedy, its Q-values in every ``NextView``),
+``oracle`` (a shortest path, from the ground truth), ``random`` (uniform, seeded per episode
+as :func:`bilinear_aod.evaluate.evaluate` seeds it), each optionally epsilon-noisy.
+
+Reliability: a view that does not arrive within ``view_timeout_s`` is requested again once
+(``ViewRequest`` for the same step), then the episode ends with ``ERROR`` and the schedule goes
+on; an ``ERROR`` from the viewpoint server for the running episode ends it at once. Episode ids
+are ``<session>-<n>`` with a random session id per process. The open episode is written to a
+small journal file (locked while the process lives); a policy that starts and finds a journal
+left by a dead session (``kill -9``) publishes ``ABORTED`` for that episode before its own
+first one, and a policy that shuts down mid-episode publishes ``ABORTED`` itself.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+import json
+import os
+from pathlib import Path
+import secrets
+from typing import Any, Protocol
+
+import numpy as np
+
+from bilinear_aod.envs.baselines import RandomPolicy
+from bilinear_aod.envs.observation import make_observation
+from bilinear_aod.evaluate import episode_seed
+from bilinear_aod.nodes import messages
+from bilinear_aod.nodes.base import NodeLogic, Ports
+from bilinear_aod.nodes.errors import MissingCheckpointError, SessionLockedError
+from bilinear_aod.paths import default_data_dir
+from bilinear_aod.scenes.dataset import SPLITS, Dataset
+from bilinear_aod.task import VARIANTS, SceneTask, TaskConfig
+
+__all__ = [
+    'BEHAVIOURS',
+    'SCHEDULES',
+    'SHIPPED_CHECKPOINT',
+    'EpisodePlan',
+    'EpisodeResult',
+    'PolicyNode',
+    'PolicyParams',
+    'make_schedule',
+]
+
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / 'data' / 'bilinear_map'
+"""The bilinear MAP run folder shipped inside the package (``bilinear_aod/data/bilinear_map``)."""
+
+BEHAVIOURS = ('checkpoint', 'oracle', 'random')
+"""Behaviour policies the node can run."""
+SCHEDULES = ('all_starts', 'random')
+"""Episode schedules: every start view of every scene in order, or seeded random draws."""
+
+
+@dataclass(frozen=True)
+class PolicyParams:
+    """Parameters of the policy node."""
+
+    behaviour: str = 'checkpoint'
+    """``checkpoint`` (a trained Q-network, parameter ``checkpoint``), ``oracle`` or
+    ``random``."""
+    checkpoint: str = ''
+    """Run folder or ``checkpoint.pt`` for ``behaviour=checkpoint``; empty: the bilinear MAP
+    checkpoint shipped in the package (:data:`SHIPPED_CHECKPOINT`)."""
+    epsilon: float = 0.0
+    """Probability of a uniformly random action instead of the behaviour's (epsilon-noisy
+    behaviours for collecting data); 0: none."""
+    policy_name: str = ''
+    """Name recorded in the episode events; empty: the behaviour's (``bilinear``, ``linear``,
+    ``oracle``, ``random``, with ``-eps<epsilon>`` when noisy)."""
+    data: str = ''
+    """Dataset root (scenes, splits, targets, ground truth for the schedule and the oracle);
+    empty: the project's default data folder."""
+    split: str = 'unseen'
+    """Scenes the schedule draws from: ``seen``, ``unseen`` or ``all``."""
+    scenes: str = ''
+    """Comma-separated scene ids to restrict the split to; empty: the whole split."""
+    schedule: str = 'all_starts'
+    """``all_starts``: one episode from every start view of every scene, in order (what
+    evaluation does); ``random``: ``episodes`` seeded random (scene, start view) draws."""
+    episodes: int = 0
+    """``random``: number of episodes (required); ``all_starts``: only the first this many
+    (0: all)."""
+    seed: int = 0
+    """Seeds the random schedule and, per episode, the random and epsilon choices."""
+    variant: str = ''
+    """Task variant ``map``, ``mop1`` or ``mop2``; empty: the checkpoint's, else ``map``."""
+    image_size: int = 0
+    """Observation side in pixels; 0: the checkpoint's, else 64."""
+    max_actions: int = 15
+    """Actions per episode before it fails (paper: 15)."""
+    n_targets: int = 3
+    """MOP: targets per episode."""
+    start_views: str = 'unidentified'
+    """``unidentified``: episodes start where the targets are not all identified; ``all``."""
+    threshold: float = 0.9
+    """Detector threshold the schedule and the oracle assume (set it as the detector's)."""
+    view_timeout_s: float = 5.0
+    """Seconds to wait for a requested view and its detection before asking again once; after
+    a second timeout the episode ends with ERROR."""
+    startup_timeout_s: float = 30.0
+    """Seconds to wait for the viewpoint server, the detector and the recorder to appear
+    before starting anyway (with a warning)."""
+    start_delay_s: float = 0.5
+    """Seconds to wait after they appeared, so that their own discovery completes too."""
+    wait_for_recorder: bool = True
+    """Wait for a subscriber of ``/aod/episode`` (the recorder) before the first episode."""
+    exit_when_done: bool = False
+    """Exit once the schedule is done (after logging the summary)."""
+    journal: str = ''
+    """Session journal file (the open episode, for ABORTED after a crash); empty:
+    ``~/.cache/bilinear_aod/policy-domain<ROS_DOMAIN_ID>.json``."""
+    summary_file: str = ''
+    """Write the final summary (SR, APL, every episode, step latencies) here as JSON."""
+    device: str = 'cpu'
+    """Torch device of the Q-network."""
+    torch_threads: int = 1
+    """Torch CPU threads (0: torch's default)."""
+
+    def __post_init__(self) -> None:
+        if self.behaviour not in BEHAVIOURS:
+            raise ValueError(f'behaviour must be one of {", ".join(BEHAVIOURS)}')
+        if not 0.0 <= self.epsilon <= 1.0:
+            raise ValueError(f'epsilon must be in [0, 1], got {self.epsilon}')
+        if self.split not in SPLITS:
+            raise ValueError(f'split must be one of {", ".join(SPLITS)}, got {self.split!r}')
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f'schedule must be one of {", ".join(SCHEDULES)}')
+        if self.schedule == 'random' and self.episodes < 1:
+            raise ValueError('schedule random needs episodes >= 1')
+        if self.episodes < 0 or self.image_size < 0 or self.torch_threads < 0:
+            raise ValueError('episodes, image_size and torch_threads must be >= 0')
+        if self.variant and self.variant not in VARIANTS:
+            raise ValueError(f'variant must be one of {", ".join(VARIANTS)} or empty')
+        if self.view_timeout_s <= 0 or self.startup_timeout_s < 0 or self.start_delay_s < 0:
+            raise ValueError('view_timeout_s must be > 0, the start-up times >= 0')
+
+    def journal_path(self) -> Path:
+        """The journal file in use."""
+        if self.journal:
+            return Path(self.journal)
+        domain = os.environ.get('ROS_DOMAIN_ID', '0').strip() or '0'
+        return Path.home() / '.cache' / 'bilinear_aod' / f'policy-domain{domain}.json'
+
+
+@dataclass(frozen=True)
+class EpisodePlan:
+    """One episode of a schedule."""
+
+    scene_id: str
+    targets: tuple[int, ...]
+    start_view: int
+    seed: int
+    """Seeds the behaviour for this episode (``evaluate``'s ``episode_seed``)."""
+
+
+@dataclass
+class EpisodeResult:
+    """How one episode went."""
+
+    episode_id: str
+    scene_id: str
+    start_view: int
+    targets: tuple[int, ...]
+    outcome: str
+    """``success``, ``failure``, ``error`` or ``aborted``."""
+    path_length: int
+    views: list[int] = field(default_factory=list)
+    actions: list[int] = field(default_factory=list)
+    message: str = ''
+
+    @property
+    def success(self) -> bool:
+        """Whether every target was identified."""
+        return self.outcome == 'success'
+
+
+def make_schedule(
+    params: PolicyParams, dataset: Dataset, config: TaskConfig, task: Callable[..., SceneTask]
+) -> list[EpisodePlan]:
+    """The episodes a policy node runs.
+
+    :param params: its parameters (split, scenes, schedule, episodes, seed).
+    :param dataset: the dataset.
+    :param config: the task settings.
+    :param task: ``task(scene_id, targets) -> SceneTask`` (cached by the caller).
+    :return: the plans, in running order.
+    :raises ValueError: for scenes outside the split, or a split without start views.
+    """
+    ids = dataset.scene_ids if params.split == 'all' else list(dataset.splits[params.split])
+    if params.scenes:
+        wanted = [s.strip() for s in params.scenes.split(',') if s.strip()]
+        outside = [s for s in wanted if s not in ids]
+        if outside:
+            raise ValueError(f'scenes {outside} are not in split {params.split!r}: {ids}')
+        ids = wanted
+    starts: dict[str, tuple[tuple[int, ...], np.ndarray]] = {}
+    for sid in ids:
+        targets = config.episode_targets(dataset.targets(sid))
+        starts[sid] = (targets, task(sid, targets).start_views())
+    ids = [sid for sid in ids if starts[sid][1].size]
+    if not ids:
+        raise ValueError(f'split {params.split!r} has no scene with a start view')
+    plans: list[EpisodePlan] = []
+    if params.schedule == 'all_starts':
+        for sid in ids:
+            targets, views = starts[sid]
+            plans += [
+                EpisodePlan(sid, targets, int(v), episode_seed(params.seed, sid, int(v)))
+                for v in views
+            ]
+        return plans[: params.episodes] if params.episodes else plans
+    rng = np.random.default_rng(params.seed)
+    for _ in range(params.episodes):
+        sid = ids[int(rng.integers(len(ids)))]
+        targets, views = starts[sid]
+        v = int(views[int(rng.integers(views.size))])
+        plans.append(EpisodePlan(sid, targets, v, episode_seed(params.seed, sid, v)))
+    return plans
+
+
+class _Behaviour(Protocol):
+    name: str
+    needs_image: bool
+
+    def reset(self, seed: int) -> None: ...
+
+    def act(self, obs: np.ndarray | None, task: SceneTask, view: int, found: int) -> Any: ...
+
+
+class _Oracle:
+    name = 'oracle'
+    needs_image = False
+
+    def reset(self, seed: int) -> None:
+        del seed
+
+    def act(
+        self, obs: np.ndarray | None, task: SceneTask, view: int, found: int
+    ) -> tuple[int, np.ndarray]:
+        return task.oracle_action(view, found), np.zeros(0, np.float32)
+
+
+class _Random:
+    name = 'random'
+    needs_image = False
+
+    def __init__(self, n_actions: int) -> None:
+        self._policy = RandomPolicy(n_actions)
+
+    def reset(self, seed: int) -> None:
+        self._policy.reset(seed)
+
+    def act(
+        self, obs: np.ndarray | None, task: SceneTask, view: int, found: int
+    ) -> tuple[int, np.ndarray]:
+        return self._policy.act(np.zeros(0), {}), np.zeros(0, np.float32)
+
+
+class _Greedy:
+    needs_image = True
+
+    def __init__(self, greedy: Any, name: str) -> None:
+        self._greedy = greedy
+        self.name = name
+
+    def reset(self, seed: int) -> None:
+        del seed
+
+    def act(
+        self, obs: np.ndarray | None, task: SceneTask, view: int, found: int
+    ) -> tuple[int, np.ndarray]:
+        assert obs is not None
+        q = np.asarray(self._greedy.q_values(obs), dtype=np.float32)
+        return int(np.argmax(q)), q
+
+
+class _EpsilonNoisy:
+    def __init__(self, base: Any, epsilon: float, n_actions: int) -> None:
+        self._base = base
+        self._epsilon = epsilon
+        self._n = n_actions
+        self._rng = np.random.default_rng(0)
+        self.name = f'{base.name}-eps{epsilon:g}'
+        self.needs_image = base.needs_image
+
+    def reset(self, seed: int) -> None:
+        self._base.reset(seed)
+        # its own stream, so that the base behaviour sees the same seeds as without noise
+        self._rng = np.random.default_rng([seed, 0x65707331])
+
+    def act(
+        self, obs: np.ndarray | None, task: SceneTask, view: int, found: int
+    ) -> tuple[int, np.ndarray]:
+        action, q = self._base.act(obs, task, view, found)
+        if self._rng.random() < self._epsilon:
+            action = int(self._rng.integers(self._n))
+        return action, q
+
+
+@dataclass
+class _Running:
+    plan: EpisodePlan
+    episode_id: str
+    task: SceneTask
+    step: int = 0
+    """The step whose view is awaited (or being handled)."""
+    view: int = 0
+    """The view the camera is at (after the last complete view)."""
+    expected: int = 0
+    """The index the awaited view must have."""
+    found: int = 0
+    views: list[int] = field(default_factory=list)
+    actions: list[int] = field(default_factory=list)
+    viewpoint: Any = None
+    image: Any = None
+    detection: Any = None
+    deadline: float = 0.0
+    retried: bool = False
+    requested_at: float = 0.0
+    cycle_at: float = 0.0
+
+
+class PolicyNode(NodeLogic):
+    """Runs the episode schedule over the graph.
+
+    :param params: its parameters.
+    :param ports: its ports.
+    :param dataset: the dataset (default: ``params.data``).
+    :param greedy: a greedy policy to use instead of loading ``params.checkpoint`` (tests).
+    """
+
+    NAME = 'policy'
+    PARAMS = PolicyParams
+    PUBLISHES = ('view_request', 'next_view', 'episode')
+    tick_period_s = 0.1
+
+    def __init__(
+        self,
+        params: PolicyParams,
+        ports: Ports,
+        dataset: Dataset | None = None,
+        greedy: Any = None,
+    ) -> None:
+        super().__init__(params, ports)
+        self.dataset = dataset or Dataset(params.data or default_data_dir())
+        variant, image_size, base = self._load_behaviour(greedy)
+        self.config = TaskConfig(
+            variant=variant,
+            max_actions=params.max_actions,
+            n_targets=params.n_targets,
+            start_views=params.start_views,
+            detector=_detector(params.threshold),
+        )
+        self.image_size = image_size
+        self.n_box_channels = self.config.n_targets if variant == 'mop2' else 0
+        self.behaviour: _Behaviour = (
+            _EpsilonNoisy(base, params.epsilon, self.config.n_actions) if params.epsilon else base
+        )
+        self.policy_name = params.policy_name or self.behaviour.name
+        self._tasks: dict[tuple[str, tuple[int, ...]], SceneTask] = {}
+        self.schedule = make_schedule(params, self.dataset, self.config, self._task)
+        self.session = secrets.token_hex(4)
+        """Random id of this process's session: the prefix of its episode ids."""
+        self.results: list[EpisodeResult] = []
+        """Finished episodes, in order."""
+        self.request_latency_s: list[float] = []
+        """Per served view: request published -> image, viewpoint and detection all here."""
+        self.cycle_s: list[float] = []
+        """Per step: NextView (or ViewRequest) published -> the next NextView published."""
+        self._journal = params.journal_path()
+        self._lock_fd = _lock(self._journal)
+        self._next = 0
+        self._run: _Running | None = None
+        self._images: OrderedDict[int, Any] = OrderedDict()
+        self._state = 'waiting'
+        self._waiting_since = ports.monotonic()
+        self._ready_at = 0.0
+        self._closed = False
+        self.log.info(
+            f'session {self.session}: {len(self.schedule)} episodes of {self.policy_name} '
+            f'({variant}, {image_size} px) on {params.split} scenes, schedule {params.schedule}'
+        )
+
+    # -- set-up ------------------------------------------------------------------------------
+
+    def _load_behaviour(self, greedy: Any) -> tuple[str, int, Any]:
+        p = self.params
+        variant, image_size = p.variant or 'map', p.image_size or 64
+        if p.behaviour == 'oracle':
+            return variant, image_size, _Oracle()
+        if p.behaviour == 'random':
+            return variant, image_size, _Random(TaskConfig(variant=variant).n_actions)
+        if greedy is None:
+            greedy, variant, image_size = _load_checkpoint(p)
+        return variant, image_size, _Greedy(greedy, greedy.net.config.kind)
+
+    def _task(self, scene_id: str, targets: tuple[int, ...]) -> SceneTask:
+        key = (scene_id, targets)
+        if key not in self._tasks:
+            self._tasks[key] = SceneTask(self.dataset.scene(scene_id), targets, self.config)
+        return self._tasks[key]
+
+    def subscriptions(self) -> dict[str, Callable[[Any], None]]:
+        """``image``, ``viewpoint``, ``detection``, and ``episode`` (errors from the server)."""
+        return {
+            'image': self.on_image,
+            'viewpoint': self.on_viewpoint,
+            'detection': self.on_detection,
+            'episode': self.on_episode,
+        }
+
+    @property
+    def finished(self) -> bool:
+        """Whether the schedule is done."""
+        return self._state == 'done'
+
+    @property
+    def running_episode(self) -> str | None:
+        """Id of the episode in progress."""
+        return self._run.episode_id if self._run else None
+
+    # -- start-up ----------------------------------------------------------------------------
+
+    def _peers_ready(self) -> bool:
+        m = self.ports.matched
+        need = [('pub', 'view_request'), ('pub', 'next_view')]
+        need += [('sub', 'image'), ('sub', 'viewpoint'), ('sub', 'detection')]
+        if self.params.wait_for_recorder:
+            need.append(('pub', 'episode'))
+        return all(m(kind, topic) >= 1 for kind, topic in need)
+
+    def tick(self) -> None:
+        """Start-up, then timeouts."""
+        now = self.ports.monotonic()
+        if self._state == 'waiting':
+            ready = self._peers_ready()
+            if not ready and now - self._waiting_since >= self.params.startup_timeout_s:
+                self.log.warning(
+                    f'the viewpoint server, detector or recorder did not appear within '
+                    f'{self.params.startup_timeout_s:g} s; starting anyway'
+                )
+                ready = True
+            if ready:
+                self._state = 'settling'
+                self._ready_at = now
+        if self._state == 'settling' and now - self._ready_at >= self.params.start_delay_s:
+            self._state = 'running'
+            self._close_dead_session()
+            self._start_next()
+            return
+        run = self._run
+        if self._state != 'running' or run is None or now < run.deadline:
+            return
+        if not run.retried:
+            run.retried = True
+            run.deadline = now + self.params.view_timeout_s
+            self.log.warning(
+                f'{run.episode_id}: no view for step {run.step} within '
+                f'{self.params.view_timeout_s:g} s; requesting it again'
+            )
+            self._request(run, run.step, run.expected)
+            return
+        self._end_abnormally(
+            messages.ERROR,
+            f'policy: no view and detection for step {run.step} within '
+            f'{self.params.view_timeout_s:g} s, asked twice',
+        )
+        self._start_next()
+
+    def _close_dead_session(self) -> None:
+        state = _read_journal(self._journal)
+        if state is None:
+            return
+        text = (
+            f'policy: episode left open by session {state.get("session", "?")} (pid '
+            f'{state.get("pid", "?")}), which stopped without closing it; closed by session '
+            f'{self.session}'
+        )
+        self.log.warning(f'{state.get("episode_id", "?")}: {text}')
+        self.publish(
+            'episode',
+            messages.episode_event(
+                self.ports.now_ns(),
+                messages.ABORTED,
+                episode_id=str(state.get('episode_id', '')),
+                scene_id=str(state.get('scene_id', '')),
+                target_ids=[int(t) for t in state.get('targets', [])],
+                step=int(state.get('step', 0)),
+                view_index=int(state.get('view_index', 0)),
+                identified=[bool(x) for x in state.get('identified', [])],
+                policy=str(state.get('policy', '')),
+                message=text,
+            ),
+        )
+        _clear_journal(self._journal)
+
+    # -- episodes ----------------------------------------------------------------------------
+
+    def _start_next(self) -> None:
+        while self._next < len(self.schedule):
+            plan = self.schedule[self._next]
+            self._next += 1
+            task = self._task(plan.scene_id, plan.targets)
+            run = _Running(plan, f'{self.session}-{self._next:05d}', task)
+            run.view = run.expected = plan.start_view
+            run.views = [plan.start_view]
+            self._run = run
+            self.behaviour.reset(plan.seed)
+            self._write_journal(run)  # first: a crash after START must leave it behind
+            self.publish(
+                'episode',
+                self._event(messages.START, run, view_index=plan.start_view),
+            )
+            self._request(run, 0, plan.start_view)
+            return
+        self._run = None
+        self._finish_schedule()
+
+    def _request(self, run: _Running, step: int, index: int) -> None:
+        now = self.ports.monotonic()
+        run.requested_at = now
+        if step == 0:
+            run.cycle_at = now
+        run.deadline = now + self.params.view_timeout_s
+        self.publish(
+            'view_request',
+            messages.view_request(
+                self.ports.now_ns(),
+                episode_id=run.episode_id,
+                step=step,
+                scene_id=run.plan.scene_id,
+                index=index,
+            ),
+        )
+
+    def _event(self, event: int, run: _Running, **fields: Any) -> Any:
+        n = len(run.plan.targets)
+        values: dict[str, Any] = {
+            'episode_id': run.episode_id,
+            'scene_id': run.plan.scene_id,
+            'target_ids': run.plan.targets,
+            'step': len(run.actions),
+            'view_index': run.view,
+            'identified': [bool(run.found >> i & 1) for i in range(n)],
+            'policy': self.policy_name,
+        }
+        values.update(fields)
+        return messages.episode_event(self.ports.now_ns(), event, **values)
+
+    def on_image(self, msg: Any) -> None:
+        """Keep an image until its viewpoint names it."""
+        stamp = messages.stamp_ns(msg)
+        run = self._run
+        waiting = run is not None and run.viewpoint is not None and run.image is None
+        if waiting and messages.stamp_ns(run.viewpoint) == stamp:
+            run.image = msg
+            self._advance()
+            return
+        self._images[stamp] = msg
+        while len(self._images) > 8:
+            self._images.popitem(last=False)
+
+    def on_viewpoint(self, msg: Any) -> None:
+        """Take the viewpoint of the awaited view."""
+        run = self._awaited(msg)
+        if run is None or run.viewpoint is not None:
+            return
+        if int(msg.index) != run.expected or msg.scene_id != run.plan.scene_id:
+            self.log.error(
+                f'{run.episode_id}: step {run.step} served view {msg.scene_id}/{msg.index}, '
+                f'expected {run.plan.scene_id}/{run.expected}'
+            )
+            return
+        run.viewpoint = msg
+        run.image = self._images.pop(messages.stamp_ns(msg), None)
+        self._advance()
+
+    def on_detection(self, msg: Any) -> None:
+        """Take the detection of the awaited view."""
+        run = self._awaited(msg)
+        if run is not None and run.detection is None:
+            run.detection = msg
+            self._advance()
+
+    def on_episode(self, msg: Any) -> None:
+        """End the running episode when the viewpoint server reports an error for it."""
+        run = self._run
+        if run is None or int(msg.event) != messages.ERROR or msg.episode_id != run.episode_id:
+            return
+        self.log.error(f'{run.episode_id}: {msg.message}')
+        self._finish(run, 'error', msg.message)
+        self._start_next()
+
+    def _awaited(self, msg: Any) -> _Running | None:
+        run = self._run
+        if run is None or msg.episode_id != run.episode_id or int(msg.step) != run.step:
+            return None
+        return run
+
+    def _advance(self) -> None:
+        run = self._run
+        if run is None or run.viewpoint is None or run.image is None or run.detection is None:
+            return
+        now = self.ports.monotonic()
+        self.request_latency_s.append(now - run.requested_at)
+        step = run.step
+        run.view = run.expected
+        for obj, ok in zip(run.detection.object_ids, run.detection.identified):
+            if ok and int(obj) in run.plan.targets:
+                run.found |= 1 << run.plan.targets.index(int(obj))
+        cfg = self.config
+        success = run.found == run.task.all_found
+        if step > 0:
+            failed = not success and step >= cfg.max_actions
+            reward = (
+                cfg.reward_success
+                if success
+                else cfg.reward_failure
+                if failed
+                else cfg.reward_step
+            )
+            self.publish(
+                'episode',
+                self._event(messages.STEP, run, action_id=run.actions[-1], reward=reward),
+            )
+        if success or step >= cfg.max_actions:
+            self.publish(
+                'episode',
+                self._event(messages.END, run, success=success, path_length=step),
+            )
+            self._finish(run, 'success' if success else 'failure')
+            self._start_next()
+            return
+        self._write_journal(run)
+        obs = self._observation(run) if self.behaviour.needs_image else None
+        action, q = self.behaviour.act(obs, run.task, run.view, run.found)
+        act = cfg.actions[int(action)]
+        target = run.task.move(run.view, int(action))
+        run.actions.append(int(action))
+        run.views.append(target)
+        run.step, run.expected = step + 1, target
+        run.viewpoint = run.image = run.detection = None
+        run.retried = False
+        if step > 0:
+            self.cycle_s.append(now - run.cycle_at)
+        run.cycle_at = run.requested_at = now
+        run.deadline = now + self.params.view_timeout_s
+        self.publish(
+            'next_view',
+            messages.next_view(
+                self.ports.now_ns(),
+                episode_id=run.episode_id,
+                step=step + 1,
+                scene_id=run.plan.scene_id,
+                current_index=run.view,
+                action_id=int(action),
+                direction=act.direction_index,
+                step_size=act.step_size,
+                requested_index=target,
+                q_values=q,
+            ),
+        )
+
+    def _observation(self, run: _Running) -> np.ndarray:
+        pixels = messages.image_array(run.image)
+        if not self.n_box_channels:
+            return make_observation(pixels, self.image_size)
+        det = run.detection
+        by_id = {int(o): messages.box_tuple(b) for o, b in zip(det.object_ids, det.boxes)}
+        targets = run.plan.targets
+        boxes = [
+            by_id.get(targets[i]) if i < len(targets) else None for i in range(self.n_box_channels)
+        ]
+        found = [bool(run.found >> i & 1) for i in range(self.n_box_channels)]
+        return make_observation(pixels, self.image_size, boxes, found)
+
+    def _end_abnormally(self, event: int, message: str) -> None:
+        run = self._run
+        if run is None:
+            return
+        self.log.error(f'{run.episode_id}: {message}')
+        self.publish('episode', self._event(event, run, message=message))
+        self._finish(run, 'error' if event == messages.ERROR else 'aborted', message)
+
+    def _finish(self, run: _Running, outcome: str, message: str = '') -> None:
+        views = run.views if outcome in ('success', 'failure') else run.views[: run.step]
+        self.results.append(
+            EpisodeResult(
+                run.episode_id,
+                run.plan.scene_id,
+                run.plan.start_view,
+                run.plan.targets,
+                outcome,
+                len(run.actions),
+                list(views),
+                list(run.actions),
+                message,
+            )
+        )
+        self._run = None
+        _clear_journal(self._journal)
+
+    # -- the end -----------------------------------------------------------------------------
+
+    def summary(self) -> dict[str, Any]:
+        """SR and APL over the finished episodes, the outcomes, and the step latencies.
+
+        :return: a JSON-ready dict.
+        """
+        counted = [r for r in self.results if r.outcome in ('success', 'failure')]
+        wins = [r.path_length for r in counted if r.success]
+        outcomes = {k: sum(r.outcome == k for r in self.results) for k in _OUTCOMES}
+        return {
+            'policy': self.policy_name,
+            'session': self.session,
+            'split': self.params.split,
+            'variant': self.config.variant,
+            'episodes': len(self.results),
+            'scheduled': len(self.schedule),
+            'counted': len(counted),
+            'outcomes': outcomes,
+            'sr': len(wins) / len(counted) if counted else None,
+            'apl': float(np.mean(wins)) if wins else None,
+            'apl_all': float(np.mean([r.path_length for r in counted])) if counted else None,
+            'latency_s': {
+                'request_to_view': _percentiles(self.request_latency_s),
+                'step_cycle': _percentiles(self.cycle_s),
+            },
+            'results': [asdict(r) for r in self.results],
+        }
+
+    def _finish_schedule(self) -> None:
+        if self._state == 'done':
+            return
+        self._state = 'done'
+        s = self.summary()
+        sr = 'n/a' if s['sr'] is None else f'{s["sr"]:.1%}'
+        apl = 'n/a' if s['apl'] is None else f'{s["apl"]:.2f}'
+        cycle = s['latency_s']['step_cycle']
+        self.log.info(
+            f'summary: {s["episodes"]} episodes of {s["policy"]} on {s["split"]} scenes: '
+            f'SR {sr}, APL {apl} ({s["outcomes"]}); step cycle p50 '
+            f'{_ms(cycle["p50"])}, p99 {_ms(cycle["p99"])}'
+        )
+        if self.params.summary_file:
+            path = Path(self.params.summary_file)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f'.{path.name}.tmp')
+            tmp.write_text(json.dumps(s, indent=2) + '\n', encoding='utf-8')
+            os.replace(tmp, path)
+
+    def close(self) -> None:
+        """Mark the running episode ABORTED and release the journal."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._run is not None:
+            self._end_abnormally(messages.ABORTED, 'policy: shut down in the middle of an episode')
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)
+            self._lock_fd = None
+
+    def _write_journal(self, run: _Running) -> None:
+        n = len(run.plan.targets)
+        state = {
+            'session': self.session,
+            'pid': os.getpid(),
+            'episode_id': run.episode_id,
+            'scene_id': run.plan.scene_id,
+            'targets': list(run.plan.targets),
+            'step': len(run.actions),
+            'view_index': run.view,
+            'identified': [bool(run.found >> i & 1) for i in range(n)],
+            'policy': self.policy_name,
+        }
+        tmp = self._journal.with_name(f'.{self._journal.name}.tmp')
+        tmp.write_text(json.dumps(state), encoding='utf-8')
+        os.replace(tmp, self._journal)
+
+
+_OUTCOMES = ('success', 'failure', 'error', 'aborted')
+
+
+def _detector(threshold: float) -> Any:
+    from bilinear_aod.detection import DetectorConfig
+
+    return DetectorConfig(threshold=threshold)
+
+
+def _load_checkpoint(p: PolicyParams) -> tuple[Any, str, int]:
+    import torch
+
+    from bilinear_aod.agents.checkpoint import load_policy, read_run_config
+
+    if p.torch_threads:
+        torch.set_num_threads(p.torch_threads)
+    path = Path(p.checkpoint) if p.checkpoint else SHIPPED_CHECKPOINT
+    if not p.checkpoint and not (path / 'checkpoint.pt').is_file():
+        raise MissingCheckpointError(path)
+    cfg = read_run_config(path)
+    if not cfg.task.startswith('aod-'):
+        raise ValueError(f'{p.checkpoint} was trained on {cfg.task!r}, not an AOD task')
+    variant = cfg.task.split('-', 1)[1]
+    if p.variant and p.variant != variant:
+        raise ValueError(f'{p.checkpoint} is a {variant} policy, not {p.variant}')
+    size = cfg.obs_shape[1]
+    if p.image_size and p.image_size != size:
+        raise ValueError(f'{p.checkpoint} takes {size} px observations, not {p.image_size}')
+    greedy = load_policy(path, device=p.device)
+    return greedy, variant, size
+
+
+def _lock(journal: Path) -> int | None:
+    import fcntl
+
+    journal.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(journal.with_name(journal.name + '.lock'), os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise SessionLockedError(journal) from None
+    return fd
+
+
+def _read_journal(path: Path) -> dict[str, Any] | None:
+    try:
+        state = json.loads(path.read_text(encoding='utf-8'))
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError):
+        return {'episode_id': '', 'message': f'unreadable journal {path}'}
+    return state if isinstance(state, dict) else None
+
+
+def _clear_journal(path: Path) -> None:
+    path.unlink(missing_ok=True)
+
+
+def _percentiles(values: list[float]) -> dict[str, float | int | None]:
+    if not values:
+        return {'n': 0, 'p50': None, 'p99': None, 'mean': None}
+    arr = np.asarray(values)
+    return {
+        'n': int(arr.size),
+        'p50': float(np.percentile(arr, 50)),
+        'p99': float(np.percentile(arr, 99)),
+        'mean': float(arr.mean()),
+    }
+
+
+def _ms(value: float | None) -> str:
+    return 'n/a' if value is None else f'{value * 1e3:.2f} ms'
