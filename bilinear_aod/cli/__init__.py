@@ -20,6 +20,7 @@ _VERB_MODULES: tuple[str, ...] = (
     'scenes',
     'evaluate',
     'bag',
+    'node',
 )
 
 

@@ -1,0 +1,96 @@
+"""``bilinear-aod node <kind>``: run one node of the graph over Cyclone DDS, without ROS."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from bilinear_aod.cli._common import add_json_arg, emit_json
+
+__all__ = ['register']
+
+_KINDS = ('viewpoint-server', 'policy', 'detector', 'recorder')
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``node`` verb.
+
+    :param sub: the top-level subparsers.
+    """
+    p = sub.add_parser(
+        'node',
+        help='run one node of the graph (viewpoint-server, policy, detector, recorder)',
+        description='Run one node of the active-perception graph as a ROS 2 compatible '
+        'participant over Cyclone DDS (no ROS install needed): a ros2 machine on the same '
+        'ROS_DOMAIN_ID sees its topics. Parameters come from a ROS 2 parameter file '
+        '(<node name>: ros__parameters: ...) and --param overrides. Stops on Ctrl-C / '
+        'SIGTERM.',
+    )
+    p.add_argument('kind', choices=_KINDS, help='which node')
+    p.add_argument(
+        '--param',
+        '-p',
+        action='append',
+        default=[],
+        metavar='KEY=VALUE',
+        help='set a parameter (repeatable); values are YAML-typed as with ros2 run -p',
+    )
+    p.add_argument(
+        '--params-file', default=None, help='ROS 2 parameter file (the config/*.yaml layout)'
+    )
+    p.add_argument('--domain', type=int, default=None, help='DDS domain (default ROS_DOMAIN_ID)')
+    p.add_argument('--namespace', default='/aod', help='topic namespace (default /aod)')
+    p.add_argument('--name', default=None, help="node name (default: the ROS package's)")
+    p.add_argument(
+        '--list-params',
+        action='store_true',
+        help='print the parameters with their defaults and descriptions, and exit',
+    )
+    add_json_arg(p)
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from bilinear_aod.graph.runner import node_class, node_params, run_node
+    from bilinear_aod.nodes.params import param_specs
+
+    cls = node_class(args.kind)
+    name = args.name or cls.NAME
+    if args.list_params:
+        specs = param_specs(cls.PARAMS)
+        if args.json:
+            emit_json(
+                {
+                    'node': name,
+                    'parameters': [
+                        {
+                            'name': s.name,
+                            'type': s.type.__name__,
+                            'default': s.default,
+                            'description': s.description,
+                        }
+                        for s in specs
+                    ],
+                }
+            )
+        else:
+            for s in specs:
+                print(f'{s.name} ({s.type.__name__}, default {s.default!r}): {s.description}')
+        return 0
+    params = node_params(
+        cls,
+        params_file=args.params_file,
+        assignments=args.param,
+        node_name=name,
+        namespace=args.namespace,
+    )
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(f'[{name}] %(levelname)s: %(message)s'))
+    node_log = logging.getLogger('bilinear_aod.node')
+    node_log.addHandler(handler)
+    node_log.setLevel(logging.DEBUG if args.verbose > 1 else logging.INFO)
+    node_log.propagate = False
+    return run_node(
+        args.kind, params, node_name=name, namespace=args.namespace, domain_id=args.domain
+    )

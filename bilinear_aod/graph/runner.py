@@ -1,0 +1,209 @@
+"""The ROS-free runner: one node's logic on a Cyclone DDS :class:`~bilinear_aod.graph.dds.Bus`.
+
+:func:`run_node` is the whole shell: it builds the node's parameter dataclass (from a ROS 2
+parameter file and ``key=value`` overrides), opens a :class:`Bus` named like the ROS node,
+creates a publisher per topic of :attr:`NodeLogic.PUBLISHES` and a subscription per handler,
+and spins the bus on its WaitSet (no polling: an idle node wakes only for data, its tick, and
+the bus's Ctrl-C latency bound) until SIGINT / SIGTERM, or until the policy's schedule is done
+with ``exit_when_done``. On the way out it closes the node (the policy marks an open episode
+ABORTED, the recorder finishes its bag), lets the last samples be acknowledged, and closes the
+bus. ``bilinear-aod node <kind>`` calls it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping
+import inspect
+import logging
+import os
+import signal
+import threading
+import time
+from typing import Any
+
+from bilinear_aod.graph.dds import DEFAULT_NAMESPACE, Bus, Publisher, Subscription
+from bilinear_aod.nodes import NODES, NodeLogic, Ports
+from bilinear_aod.nodes.params import build_params, load_params_file, parse_assignments
+
+__all__ = ['NodeRun', 'node_class', 'node_params', 'run_node']
+
+_FLUSH_S = 3.0
+
+
+def node_class(kind: str) -> type[NodeLogic]:
+    """The logic class of a node kind.
+
+    :param kind: ``viewpoint-server``, ``policy``, ``detector`` or ``recorder`` (the ROS node
+        names ``viewpoint_server``, ``detector_stub``, ``episode_recorder`` work too).
+    :return: the class.
+    :raises KeyError: for another name.
+    """
+    if kind in NODES:
+        return NODES[kind]
+    for cls in NODES.values():
+        if kind == cls.NAME:
+            return cls
+    raise KeyError(f'unknown node {kind!r}; expected one of {", ".join(NODES)}')
+
+
+def node_params(
+    cls: type[NodeLogic],
+    *,
+    params_file: str | os.PathLike[str] | None = None,
+    assignments: Iterable[str] = (),
+    values: Mapping[str, Any] | None = None,
+    node_name: str | None = None,
+    namespace: str = DEFAULT_NAMESPACE,
+) -> Any:
+    """A node's parameter dataclass from a parameter file, ``key=value`` items and values.
+
+    Later sources win: the file, then ``values``, then ``assignments``.
+
+    :param cls: the node's logic class.
+    :param params_file: a ROS 2 parameter file (``<node>: ros__parameters: ...``).
+    :param assignments: ``key=value`` strings.
+    :param values: typed values.
+    :param node_name: the node's name (the file's section); its class's ``NAME`` by default.
+    :param namespace: its namespace (for ``/aod/policy`` sections).
+    :return: the parameters.
+    :raises ParamError: for unknown keys, wrong types and impossible values.
+    """
+    name = node_name or cls.NAME
+    merged: dict[str, Any] = {}
+    if params_file is not None:
+        merged.update(load_params_file(params_file, name, namespace))
+    merged.update(values or {})
+    merged.update(parse_assignments(cls.PARAMS, assignments, name))
+    return build_params(cls.PARAMS, merged, name)
+
+
+class NodeRun:
+    """A node's logic wired to a bus; :meth:`spin` runs it. Made by :func:`run_node`.
+
+    :param cls: the logic class.
+    :param params: its parameters.
+    :param bus: an open bus (closed by :meth:`close`).
+    :param make: ``make(params, ports) -> node`` instead of ``cls(params, ports)``.
+    """
+
+    def __init__(
+        self,
+        cls: type[NodeLogic],
+        params: Any,
+        bus: Bus,
+        make: Callable[[Any, Ports], NodeLogic] | None = None,
+    ) -> None:
+        self.bus = bus
+        self.log = logging.getLogger(f'bilinear_aod.node.{bus.node_name}')
+        self._stop = threading.Event()
+        self.publishers: dict[str, Publisher] = {t: bus.publisher(t) for t in cls.PUBLISHES}
+        self.subscriptions: dict[str, Subscription] = {}
+        ports = Ports(publish=self._publish, log=self.log, matched=self._matched)
+        if make is not None:
+            self.node = make(params, ports)
+        elif 'namespace' in inspect.signature(cls).parameters:  # the recorder names topics
+            self.node = cls(params, ports, namespace=bus.namespace)  # type: ignore[call-arg]
+        else:
+            self.node = cls(params, ports)
+        for topic, handler in self.node.subscriptions().items():
+            self.subscriptions[topic] = bus.subscribe(
+                topic, self._guarded(topic, handler), raw=cls.RAW
+            )
+        self.exit_when_done = bool(getattr(params, 'exit_when_done', False))
+
+    def _publish(self, topic: str, msg: Any) -> None:
+        self.publishers[topic].publish(msg)
+
+    def _matched(self, kind: str, topic: str) -> int:
+        if kind == 'pub':
+            pub = self.publishers.get(topic)
+            # Cyclone matches a node's own reader of the topic too; count only the others.
+            return 0 if pub is None else pub.matched() - (topic in self.subscriptions)
+        sub = self.subscriptions.get(topic)
+        return 0 if sub is None else sub.matched() - (topic in self.publishers)
+
+    def _guarded(self, topic: str, handler: Callable[[Any], None]) -> Callable[[Any], None]:
+        def call(msg: Any) -> None:
+            try:
+                handler(msg)
+            except Exception:  # a bad message or a bug must not take the node down
+                self.log.exception(f'handling a message on {self.bus.resolve(topic)} failed')
+
+        return call
+
+    def stop(self) -> None:
+        """Make :meth:`spin` return (thread- and signal-safe)."""
+        self._stop.set()
+        self.bus.interrupt()
+
+    def spin(self) -> None:
+        """Run callbacks and ticks until :meth:`stop`, or the schedule is done."""
+        node = self.node
+        while not self._stop.is_set():
+            self.bus.spin_once(node.tick_period_s)
+            if self._stop.is_set():
+                break
+            node.tick()
+            if self.exit_when_done and node.finished:
+                break
+
+    def close(self) -> None:
+        """Take what is still queued, close the node, flush the publishers, close the bus."""
+        try:
+            # The recorder must not lose what already arrived. The first call may only take
+            # the interrupt's guard condition, hence "i > 0".
+            for i in range(100):
+                if not self.bus.spin_once(0.0) and i > 0:
+                    break
+            self.node.close()
+            deadline = time.monotonic() + _FLUSH_S
+            for pub in self.publishers.values():
+                pub.flush(max(deadline - time.monotonic(), 0.01))
+        finally:
+            self.bus.close()
+
+
+def run_node(
+    kind: str,
+    params: Any,
+    *,
+    node_name: str | None = None,
+    namespace: str = DEFAULT_NAMESPACE,
+    domain_id: int | None = None,
+    handle_signals: bool = True,
+) -> int:
+    """Run one node until SIGINT / SIGTERM (or the end of its schedule with exit_when_done).
+
+    :param kind: the node kind (see :func:`node_class`).
+    :param params: its parameter dataclass (see :func:`node_params`).
+    :param node_name: the node's name on the graph; its class's ``NAME`` by default.
+    :param namespace: the namespace of its topics.
+    :param domain_id: the DDS domain; ``ROS_DOMAIN_ID`` by default.
+    :param handle_signals: install SIGINT / SIGTERM handlers (main thread only).
+    :return: the exit status (0).
+    """
+    cls = node_class(kind)
+    name = node_name or cls.NAME
+    if domain_id is not None:
+        os.environ['ROS_DOMAIN_ID'] = str(domain_id)  # what the policy's journal is keyed by
+    bus = Bus(name, namespace=namespace, domain_id=domain_id)
+    try:
+        run = NodeRun(cls, params, bus)
+    except BaseException:
+        bus.close()
+        raise
+    previous: dict[int, Any] = {}
+    if handle_signals:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, lambda *_: run.stop())
+    run.log.info(f'{name} up on domain {bus.domain_id}, namespace {bus.namespace}')
+    try:
+        run.spin()
+    finally:
+        try:
+            run.close()
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+    run.log.info(f'{name} stopped')
+    return 0
