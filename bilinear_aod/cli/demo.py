@@ -1,18 +1,35 @@
-"""``bilinear-aod demo``: the main job.
+"""``bilinear-aod demo``: the main job, the whole graph as four processes over Cyclone DDS.
 
-Generates the synthetic scenes if they are not there, then runs the task on the seen and
-unseen scenes and prints the SR / APL table.
+Generates the synthetic scenes if they are not there, starts the episode recorder, the
+viewpoint server, the detector stub and the policy as separate ``bilinear-aod node`` processes
+on one DDS domain (``ROS_DOMAIN_ID`` when set, else a free private one), runs one episode from
+every start view of the unseen scenes with the shipped bilinear checkpoint (or the behaviour
+asked for), records everything into ``bags/demo-<time>/``, and prints SR / APL from the bag
+beside the oracle's and the random policy's from in-process evaluation. Every process is
+stopped on completion, on Ctrl-C and on SIGTERM.
 """
 
 from __future__ import annotations
 
 import argparse
+from datetime import datetime
+import json
+import os
 from pathlib import Path
+import signal
+import sys
+import time
+from typing import Any
 
+from bilinear_aod.cli import CliError
 from bilinear_aod.cli._common import add_json_arg, emit_json
 from bilinear_aod.paths import default_data_dir
 
-__all__ = ['ensure_dataset', 'register']
+__all__ = ['ensure_dataset', 'register', 'run_demo']
+
+
+class _TerminatedError(Exception):
+    """SIGTERM arrived."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -22,15 +39,40 @@ def register(sub: argparse._SubParsersAction) -> None:
     """
     p = sub.add_parser(
         'demo',
-        help='the main job: make the scenes if needed, run the task, print SR/APL',
-        description='Generate the synthetic T-LESS-like scenes if they are missing, run '
-        'active object detection episodes from every start view of the seen and unseen '
-        'scenes, and print success rate and average path length.',
+        help='the main job: the four nodes over DDS on the unseen scenes, SR/APL and a bag',
+        description='Generate the synthetic T-LESS-like scenes if they are missing, start the '
+        'viewpoint server, detector stub, policy and episode recorder as separate processes '
+        'over Cyclone DDS (wire-compatible with ROS 2 Jazzy; ROS_DOMAIN_ID when set, else a '
+        'free private domain), run one episode from every start view of the unseen scenes, '
+        'record the bag under bags/demo-<time>/ and print success rate and average path '
+        'length beside the oracle and random policies.',
+    )
+    p.add_argument(
+        '--behaviour',
+        choices=('checkpoint', 'oracle', 'random'),
+        default='checkpoint',
+        help='what drives the camera (default: the shipped bilinear checkpoint)',
+    )
+    p.add_argument(
+        '--checkpoint',
+        type=Path,
+        default=None,
+        help='run folder of a trained policy (default: the bilinear MAP checkpoint shipped '
+        'in the package, bilinear_aod/data/bilinear_map)',
     )
     p.add_argument(
         '--data', type=Path, default=None, help=f'dataset (default {default_data_dir()})'
     )
-    p.add_argument('--variant', choices=('map', 'mop1', 'mop2'), default='map')
+    p.add_argument('--split', choices=('seen', 'unseen', 'all'), default='unseen')
+    p.add_argument(
+        '--episodes',
+        type=int,
+        default=0,
+        help='only the first N episodes of the every-start-view schedule (default: all)',
+    )
+    p.add_argument(
+        '--bags', type=Path, default=Path('bags'), help='folder for the bag (default bags/)'
+    )
     add_json_arg(p)
     p.set_defaults(func=_run)
 
@@ -51,22 +93,165 @@ def ensure_dataset(path: Path, quiet: bool = False) -> Path:
     return generate_dataset(path, SynthConfig(), progress=not quiet)
 
 
-def _run(args: argparse.Namespace) -> int:
+def _say(quiet: bool, text: str) -> None:
+    if not quiet:
+        print(text, flush=True)
+
+
+def _baselines(data: Path, split: str, episodes: int) -> list[dict[str, Any]]:
     from bilinear_aod.envs import make_aod_env
     from bilinear_aod.envs.baselines import make_baseline
-    from bilinear_aod.evaluate import evaluate, markdown_table
-    from bilinear_aod.scenes.dataset import load_dataset
+    from bilinear_aod.evaluate import EvalResult, evaluate
 
-    data = ensure_dataset(args.data or default_data_dir(), quiet=args.json)
-    dataset = load_dataset(data)
-    results = []
-    for split in ('seen', 'unseen'):
-        env = make_aod_env(dataset, split=split, variant=args.variant)
-        for name in ('oracle', 'random'):
-            results.append(evaluate(env, make_baseline(name, env, 0), split=split))
+    env = make_aod_env(data, split=split)
+    out = []
+    for name in ('oracle', 'random'):
+        result = evaluate(env, make_baseline(name, env, 0), split=split, seed=0)
+        if episodes:
+            result = EvalResult(result.policy, split, result.variant, result.episodes[:episodes])
+        out.append({**result.summary(), 'where': 'in-process'})
+    return out
+
+
+def run_demo(
+    *,
+    behaviour: str = 'checkpoint',
+    checkpoint: Path | None = None,
+    data: Path | None = None,
+    split: str = 'unseen',
+    episodes: int = 0,
+    bags: Path = Path('bags'),
+    quiet: bool = False,
+) -> dict[str, Any]:
+    """Run the demo and return its report (what ``--json`` prints).
+
+    :raises CliError: for a missing checkpoint, or a node that failed.
+    :raises KeyboardInterrupt: on Ctrl-C (every process stopped first).
+    """
+    from bilinear_aod.episodes import check_bag, episode_stats, iter_episodes
+    from bilinear_aod.graph.launch import GraphLauncher, free_domain
+    from bilinear_aod.nodes.errors import MissingCheckpointError
+    from bilinear_aod.nodes.policy import SHIPPED_CHECKPOINT
+
+    ckpt = checkpoint or SHIPPED_CHECKPOINT
+    if behaviour == 'checkpoint' and not (ckpt / 'checkpoint.pt').is_file() and not ckpt.is_file():
+        raise CliError(str(MissingCheckpointError(ckpt)))
+    root = ensure_dataset(data or default_data_dir(), quiet=quiet)
+    env_domain = os.environ.get('ROS_DOMAIN_ID', '').strip()
+    domain = int(env_domain) if env_domain else free_domain()
+    stamp = datetime.now().strftime('%Y%m%d-%H%M%S')
+    bag = bags / f'demo-{stamp}'
+    n = 1
+    while bag.exists() or bag.with_name(bag.name + '-logs').exists():
+        n += 1
+        bag = bags / f'demo-{stamp}-{n}'
+    logs = bag.with_name(bag.name + '-logs')
+    summary_file = logs / 'policy_summary.json'
+    common = {'data': str(root.resolve())}
+    policy = {
+        **common,
+        'behaviour': behaviour,
+        'split': split,
+        'schedule': 'all_starts',
+        'episodes': episodes,
+        'exit_when_done': True,
+        'journal': str((logs / 'policy_journal.json').resolve()),
+        'summary_file': str(summary_file.resolve()),
+    }
+    if behaviour == 'checkpoint':
+        policy['checkpoint'] = str(ckpt.resolve())
+    _say(quiet, f'domain {domain}; bag {bag}; node logs {logs}/')
+    started = time.monotonic()
+    with GraphLauncher(domain, logs) as graph:
+        graph.start('recorder', {'output': str(bag.resolve())})
+        graph.start('viewpoint-server', common)
+        graph.start('detector', common)
+        graph.start('policy', policy)
+        _say(quiet, f'running {behaviour} on the {split} scenes over four processes ...')
+        while graph.wait('policy', 0.5) is None:
+            dead = [n for n in graph.nodes.values() if n.kind != 'policy' and not n.alive()]
+            if dead:
+                graph.stop()
+                raise CliError(
+                    f'node {dead[0].name} exited with status {dead[0].proc.returncode}; its '
+                    f'log ({dead[0].log_path}) ends with:\n{dead[0].log()[-1500:]}'
+                )
+        status = graph.stop()
+    elapsed = time.monotonic() - started
+    failed = {k: v for k, v in status.items() if v != 0}
+    if failed:
+        name = next(iter(failed))
+        raise CliError(
+            f'node {name} exited with status {failed[name]}; see {logs / (name + ".log")}:\n'
+            f'{graph.nodes[name].log()[-1500:]}'
+        )
+    stats = episode_stats(iter_episodes(bag, events_only=True))
+    report = check_bag(bag)
+    own = json.loads(summary_file.read_text(encoding='utf-8'))
+    graph_rows = [{**s.to_dict(), 'split': split, 'where': 'graph (bag)'} for s in stats.values()]
+    return {
+        'data': str(root),
+        'split': split,
+        'behaviour': behaviour,
+        'checkpoint': str(ckpt) if behaviour == 'checkpoint' else None,
+        'domain': domain,
+        'bag': str(bag),
+        'logs': str(logs),
+        'bag_ok': report.ok,
+        'seconds': elapsed,
+        'graph': graph_rows,
+        'policy_summary': {k: own[k] for k in ('policy', 'episodes', 'sr', 'apl', 'latency_s')},
+        'baselines': _baselines(root, split, episodes),
+    }
+
+
+def _print_table(result: dict[str, Any]) -> None:
+    def fmt(value: Any, spec: str) -> str:
+        return 'n/a' if value is None or value != value else format(value, spec)
+
+    print()
+    print('| policy | where | episodes | SR | APL | APL (all) |')
+    print('|---|---|---:|---:|---:|---:|')
+    for row in result['graph'] + result['baselines']:
+        count = row.get('counted', row.get('episodes'))
+        print(
+            f'| {row["policy"]} | {row["where"]} | {count} | {fmt(row["sr"], ".1%")} | '
+            f'{fmt(row["apl"], ".2f")} | {fmt(row["apl_all"], ".2f")} |'
+        )
+    cycle = result['policy_summary']['latency_s']['step_cycle']
+    print(
+        f'\nbag: {result["bag"]} ({"intact" if result["bag_ok"] else "DAMAGED"}); '
+        f'{result["seconds"]:.1f} s on domain {result["domain"]}; step cycle p50 '
+        f'{fmt(cycle["p50"] and cycle["p50"] * 1e3, ".2f")} ms, '
+        f'p99 {fmt(cycle["p99"] and cycle["p99"] * 1e3, ".2f")} ms'
+    )
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.episodes < 0:
+        raise CliError('--episodes must be >= 0')
+
+    def terminate(signum: int, frame: Any) -> None:
+        raise _TerminatedError
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        result = run_demo(
+            behaviour=args.behaviour,
+            checkpoint=args.checkpoint,
+            data=args.data,
+            split=args.split,
+            episodes=args.episodes,
+            bags=args.bags,
+            quiet=args.json,
+        )
+    except _TerminatedError:
+        print('terminated: every node was stopped', file=sys.stderr)
+        return 128 + signal.SIGTERM
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     if args.json:
-        emit_json({'data': str(data), 'results': [r.summary() for r in results]})
+        emit_json(result)
     else:
-        print(f'\n{dataset}\n')
-        print(markdown_table(results))
+        _print_table(result)
     return 0
