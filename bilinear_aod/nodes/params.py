@@ -219,8 +219,10 @@ def load_params_file(path: str | Path, node: str, namespace: str = '/aod') -> di
     for key, section in data.items():
         if not _node_matches(str(key), node, namespace):
             continue
-        if not isinstance(section, Mapping) or not isinstance(
-            section.get('ros__parameters', {}), Mapping
+        if (
+            not isinstance(section, Mapping)
+            or not isinstance(section.get('ros__parameters'), Mapping | None)
+            or 'ros__parameters' not in section
         ):
             raise ParamError(node, f'{path}: section {key!r} needs a ros__parameters mapping')
         params = section.get('ros__parameters') or {}
