@@ -197,6 +197,7 @@ def run_node(
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, lambda *_: run.stop())
     run.log.info(f'{name} up on domain {bus.domain_id}, namespace {bus.namespace}')
+    started = time.monotonic()
     try:
         run.spin()
     finally:
@@ -205,5 +206,8 @@ def run_node(
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
-    run.log.info(f'{name} stopped')
+    # The wake-up count is the logical idle check: data, ticks and the Ctrl-C bound only.
+    run.log.info(
+        f'{name} stopped after {time.monotonic() - started:.1f} s and {bus.wakeups} wakeups'
+    )
     return 0
