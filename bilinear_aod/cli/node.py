@@ -1,4 +1,8 @@
-"""``bilinear-aod node <kind>``: run one node of the graph over Cyclone DDS, without ROS."""
+"""``bilinear-aod node <kind>``: run one node of the graph over Cyclone DDS, without ROS.
+
+``python -m bilinear_aod.cli.node <kind> ...`` is the same command without the other verbs
+(what :class:`~bilinear_aod.graph.launch.GraphLauncher` runs: it starts faster).
+"""
 
 from __future__ import annotations
 
@@ -8,7 +12,7 @@ import sys
 
 from bilinear_aod.cli._common import add_json_arg, emit_json
 
-__all__ = ['register']
+__all__ = ['main', 'register']
 
 _KINDS = ('viewpoint-server', 'policy', 'detector', 'recorder')
 
@@ -94,3 +98,30 @@ def _run(args: argparse.Namespace) -> int:
     return run_node(
         args.kind, params, node_name=name, namespace=args.namespace, domain_id=args.domain
     )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``bilinear-aod node`` on its own.
+
+    :param argv: the arguments after ``node``.
+    :return: the exit status.
+    """
+    from bilinear_aod.cli import CliError
+    from bilinear_aod.errors import BilinearAodError
+
+    parser = argparse.ArgumentParser(prog='bilinear-aod node')
+    parser.add_argument('-v', '--verbose', action='count', default=0)
+    register(parser.add_subparsers(dest='verb', required=True))
+    args = parser.parse_args(['node', *(sys.argv[1:] if argv is None else argv)])
+    logging.basicConfig(level=logging.WARNING, format='%(levelname)s %(name)s: %(message)s')
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+    except (CliError, BilinearAodError) as exc:
+        print(f'bilinear-aod node: {exc}', file=sys.stderr)
+        return 2
+
+
+if __name__ == '__main__':
+    sys.exit(main())

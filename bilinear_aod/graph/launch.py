@@ -125,7 +125,7 @@ class GraphLauncher:
         :param kind: the node kind.
         :param params: its parameters (written to ``<log_dir>/<name>.yaml``).
         :param name: its node name (the kind's ROS name by default); unique per launcher.
-        :param extra_args: more arguments for ``bilinear-aod``.
+        :param extra_args: more arguments before the kind (``-v``).
         :return: the process.
         :raises ValueError: for a name already started.
         """
@@ -144,9 +144,8 @@ class GraphLauncher:
         cmd = [
             sys.executable,
             '-m',
-            'bilinear_aod',
+            'bilinear_aod.cli.node',
             *extra_args,
-            'node',
             kind,
             '--name',
             name,
