@@ -1,0 +1,130 @@
+# Copyright 2026 bilinear_aod developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The rclpy shell around a ``bilinear_aod.nodes`` logic class, shared by the four nodes.
+
+:class:`LogicNode` declares one ROS parameter per field of the logic's parameter dataclass
+(its default, and its docstring as the ``ParameterDescriptor`` description), builds the
+dataclass from the values, creates a publisher per published topic and a subscription per
+handler (``raw=True`` for the recorder, which wants the CDR bytes), converts messages with
+:mod:`bilinear_aod_ros.convert`, and calls the logic's ``tick`` from a timer. :func:`main`
+is the Jazzy ``main()``.
+"""
+
+import inspect
+import signal
+
+from bilinear_aod.interfaces import topic as topic_spec
+from bilinear_aod.nodes import Ports
+from bilinear_aod.nodes.params import build_params, param_specs
+from bilinear_aod_ros.convert import from_ros, ros_class, to_ros
+from rcl_interfaces.msg import ParameterDescriptor
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+__all__ = ['LogicNode', 'main']
+
+QOS_DEPTH = 10  # RELIABLE, VOLATILE, KEEP_LAST 10: the graph's QoS (DESIGN section 3)
+
+
+class LogicNode(Node):
+    """A ROS 2 node that runs one node logic class of ``bilinear_aod.nodes``."""
+
+    def __init__(self, logic_cls):
+        # /aod unless remapped (ros2 run ... --ros-args -r __ns:=/robot, or launch's namespace)
+        super().__init__(logic_cls.NAME, namespace='aod')
+        values = {}
+        for spec in param_specs(logic_cls.PARAMS):
+            descriptor = ParameterDescriptor(description=spec.description)
+            self.declare_parameter(spec.name, spec.default, descriptor)
+            values[spec.name] = self.get_parameter(spec.name).value
+        params = build_params(logic_cls.PARAMS, values, self.get_name())
+        self._publishers_by_topic = {
+            name: self.create_publisher(ros_class(topic_spec(name).typename), name, QOS_DEPTH)
+            for name in logic_cls.PUBLISHES
+        }
+        ports = Ports(
+            publish=self._publish,
+            log=self.get_logger(),
+            now_ns=lambda: self.get_clock().now().nanoseconds,
+            matched=self._matched,
+        )
+        if 'namespace' in inspect.signature(logic_cls).parameters:  # the recorder
+            self.logic = logic_cls(params, ports, namespace=self.get_namespace())
+        else:
+            self.logic = logic_cls(params, ports)
+        self._subscribed = set()
+        for name, handler in self.logic.subscriptions().items():
+            typename = topic_spec(name).typename
+            self.create_subscription(
+                ros_class(typename),
+                name,
+                self._callback(handler, typename, logic_cls.RAW),
+                QOS_DEPTH,
+                raw=logic_cls.RAW,
+            )
+            self._subscribed.add(name)
+        self._exit_when_done = bool(getattr(params, 'exit_when_done', False))
+        self.create_timer(logic_cls.tick_period_s, self._tick)
+
+    def _callback(self, handler, typename, raw):
+        if raw:
+            return handler
+        return lambda msg: handler(from_ros(msg, typename))
+
+    def _publish(self, name, msg):
+        self._publishers_by_topic[name].publish(to_ros(msg, topic_spec(name).typename))
+
+    def _matched(self, kind, name):
+        full = self.resolve_topic_name(name)
+        if kind == 'pub':
+            infos = self.get_subscriptions_info_by_topic(full)
+        else:
+            infos = self.get_publishers_info_by_topic(full)
+        me = (self.get_name(), self.get_namespace())
+        return sum((i.node_name, i.node_namespace) != me for i in infos)
+
+    def _tick(self):
+        self.logic.tick()
+        if self._exit_when_done and self.logic.finished:
+            self.context.try_shutdown()  # rclpy.spin then raises ExternalShutdownException
+
+    def close(self):
+        """Close the logic (ABORTED for an open episode, finish the bag) while ROS is up."""
+        self.logic.close()
+
+
+def main(logic_cls, args=None):
+    """Run one logic class as a ROS 2 node until Ctrl-C, SIGTERM or the end of its work."""
+    # rclpy's own handlers would shut the context down before the policy could publish
+    # ABORTED for an open episode: let Ctrl-C and SIGTERM raise KeyboardInterrupt instead.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    node = None
+    try:
+        node = LogicNode(logic_cls)
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            try:
+                node.close()
+            except Exception as exc:  # noqa: B902 - e.g. publishing after an external shutdown
+                node.get_logger().error(f'closing {node.get_name()} failed: {exc}')
+            node.destroy_node()
+        rclpy.try_shutdown()

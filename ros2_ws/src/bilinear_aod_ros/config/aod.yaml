@@ -1,0 +1,97 @@
+# Parameters of the four nodes of the bilinear_aod graph (ros2 run ... --params-file, or
+# ros2 launch bilinear_aod_ros aod.launch.py params_file:=...). The values are the nodes'
+# defaults. data, checkpoint, split, behaviour (policy) and output (recorder) are launch
+# arguments of aod.launch.py, which overrides them; give them here for ros2 run.
+
+viewpoint_server:
+  ros__parameters:
+    # Scene source: bop (a BOP / T-LESS dataset folder, parameter data) or bag (a scene bag,
+    # parameter scene_bag).
+    source: bop
+    # Scene bag folder for source=bag (every view as /aod/image + /aod/viewpoint).
+    scene_bag: ''
+    # header.frame_id of the images and viewpoints.
+    frame_id: camera
+
+detector_stub:
+  ros__parameters:
+    # Score at and above which an object counts as identified (default 0.9).
+    threshold: 0.9
+    # Visible fraction where the visibility term starts to rise from 0.
+    visib_low: 0.3
+    # Visible fraction where the visibility term reaches 1.
+    visib_high: 0.8
+    # Visible area, as a fraction of the image, where the size term is 63 %.
+    area_scale: 0.004
+    # Standard deviation of the reproducible score noise.
+    noise_std: 0.03
+    # Seed of the score noise.
+    seed: 0
+    # Compute the oriented boxes (MOP2 needs them); false sends zero boxes.
+    boxes: true
+    # Images or viewpoints kept while waiting for their partner; the oldest are dropped.
+    max_pending: 64
+
+policy:
+  ros__parameters:
+    # Probability of a uniformly random action instead of the behaviour's (epsilon-noisy
+    # behaviours for collecting data); 0: none.
+    epsilon: 0.0
+    # Name recorded in the episode events; empty: the behaviour's (bilinear, linear, oracle,
+    # random, with -eps<epsilon> when noisy).
+    policy_name: ''
+    # Comma-separated scene ids to restrict the split to; empty: the whole split.
+    scenes: ''
+    # all_starts: one episode from every start view of every scene, in order (what evaluation
+    # does); random: episodes seeded random (scene, start view) draws.
+    schedule: all_starts
+    # random: number of episodes (required); all_starts: only the first this many (0: all).
+    episodes: 0
+    # Seeds the random schedule and, per episode, the random and epsilon choices.
+    seed: 0
+    # Task variant map, mop1 or mop2; empty: the checkpoint's, else map.
+    variant: ''
+    # Observation side in pixels; 0: the checkpoint's, else 64.
+    image_size: 0
+    # Actions per episode before it fails (paper: 15).
+    max_actions: 15
+    # MOP: targets per episode.
+    n_targets: 3
+    # unidentified: episodes start where the targets are not all identified; all.
+    start_views: unidentified
+    # Detector threshold the schedule and the oracle assume (set it as the detector's).
+    threshold: 0.9
+    # Seconds to wait for a requested view and its detection before asking again once; after a
+    # second timeout the episode ends with ERROR.
+    view_timeout_s: 5.0
+    # Seconds to wait for the viewpoint server, the detector and the recorder to appear before
+    # starting anyway (with a warning).
+    startup_timeout_s: 30.0
+    # Seconds to wait after they appeared, so that their own discovery completes too.
+    start_delay_s: 0.5
+    # Wait for a subscriber of /aod/episode (the recorder) before the first episode.
+    wait_for_recorder: true
+    # Exit once the schedule is done (after logging the summary).
+    exit_when_done: false
+    # Session journal file (the open episode, for ABORTED after a crash); empty:
+    # ~/.cache/bilinear_aod/policy-domain<ROS_DOMAIN_ID>.json.
+    journal: ''
+    # Write the final summary (SR, APL, every episode, step latencies) here as JSON.
+    summary_file: ''
+    # Torch device of the Q-network.
+    device: cpu
+    # Torch CPU threads (0: torch's default).
+    torch_threads: 1
+
+episode_recorder:
+  ros__parameters:
+    # Comma-separated relative topic names to record; empty: every topic of the graph.
+    topics: ''
+    # Chunk compression: zstd, lz4 or none.
+    compression: zstd
+    # Uncompressed bytes after which a chunk is closed.
+    chunk_size: 262144
+    # Seconds of log time after which a chunk is closed even if it is small.
+    max_chunk_duration_s: 1.0
+    # Also fsync every chunk (survives power loss, not only a crash).
+    fsync: false
