@@ -137,6 +137,7 @@ def evaluate(
     scene_ids: Iterable[str] | None = None,
     progress: bool = False,
     on_episode: Callable[[EpisodeRecord], None] | None = None,
+    start_stride: int = 1,
 ) -> EvalResult:
     """Run one episode from every start view of every scene of the env.
 
@@ -147,10 +148,13 @@ def evaluate(
     :param scene_ids: a subset of the env's scenes.
     :param progress: show a progress bar.
     :param on_episode: called after each episode.
+    :param start_stride: use every ``start_stride``-th start view of each scene (1: all).
     :return: the result.
     """
+    if start_stride < 1:
+        raise ValueError(f'start_stride must be >= 1, got {start_stride}')
     ids = list(scene_ids) if scene_ids is not None else env.scene_ids
-    jobs = [(sid, int(v)) for sid in ids for v in env.task(sid).start_views()]
+    jobs = [(sid, int(v)) for sid in ids for v in env.task(sid).start_views()[::start_stride]]
     result = EvalResult(getattr(policy, 'name', type(policy).__name__), split, env.config.variant)
     for sid, start in tqdm(
         jobs, desc=f'evaluate {result.policy}', disable=not progress, unit='ep'

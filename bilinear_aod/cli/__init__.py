@@ -18,7 +18,9 @@ from bilinear_aod.errors import BilinearAodError
 _VERB_MODULES: tuple[str, ...] = (
     'demo',
     'scenes',
+    'train',
     'evaluate',
+    'reproduce',
     'bag',
     'node',
 )

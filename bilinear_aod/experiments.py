@@ -1,0 +1,237 @@
+"""Named tasks and budgets: what ``bilinear-aod train`` and ``reproduce`` run.
+
+A *task* names an environment family: ``aod-map``, ``aod-mop1``, ``aod-mop2`` (active object
+detection on a dataset's seen scenes) and ``gridworld10``, ``gridworld20``. A *budget* says how
+much compute a run gets and how the paper's settings are scaled down to fit:
+
+- ``tiny``: CI-sized (a few seconds per run on 32 x 32 images, narrow conv streams);
+- ``small``: what two CPU cores finish in about two hours for the whole of Table 1;
+- ``paper``: the paper's settings (64 x 64 images, Fig. 3 trunk, batch 64, target update
+  every 400 / 100 episodes); needs a GPU.
+
+Every departure a budget makes from the paper is a field of the budget, listed in
+``docs/paper-departures.md``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+from bilinear_aod.agents.dqn import DQNConfig
+from bilinear_aod.nets import QNetConfig
+from bilinear_aod.scenes.dataset import Dataset, load_dataset
+from bilinear_aod.train import TrainConfig
+
+__all__ = [
+    'AOD_TASKS',
+    'BUDGETS',
+    'GRIDWORLD_TASKS',
+    'TASKS',
+    'Budget',
+    'make_env',
+    'task_family',
+    'task_variant',
+]
+
+AOD_TASKS: tuple[str, ...] = ('aod-map', 'aod-mop1', 'aod-mop2')
+GRIDWORLD_TASKS: tuple[str, ...] = ('gridworld10', 'gridworld20')
+TASKS: tuple[str, ...] = AOD_TASKS + GRIDWORLD_TASKS
+"""Every task name ``train`` accepts."""
+
+
+def task_family(task: str) -> str:
+    """``'aod'`` or ``'gridworld'``.
+
+    :param task: a task name.
+    :return: its family.
+    :raises ValueError: for an unknown task.
+    """
+    if task in AOD_TASKS:
+        return 'aod'
+    if task in GRIDWORLD_TASKS:
+        return 'gridworld'
+    raise ValueError(f'unknown task {task!r}; expected one of {", ".join(TASKS)}')
+
+
+def task_variant(task: str) -> str:
+    """The AOD variant of a task name (``aod-mop2`` -> ``mop2``).
+
+    :param task: an AOD task name.
+    :return: the variant.
+    """
+    if task_family(task) != 'aod':
+        raise ValueError(f'{task} is not an AOD task')
+    return task.split('-', 1)[1]
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How much a run may cost, and the settings that follow from it."""
+
+    name: str
+    """``tiny``, ``small`` or ``paper``."""
+    image_size: int
+    """Observation side, pixels (paper: 64)."""
+    aod_episodes: int
+    """Training episodes of an AOD run (the paper does not say)."""
+    gridworld_episodes: dict[str, int]
+    """Training episodes per Grid World task (paper: 20,000 and 40,000)."""
+    net: QNetConfig
+    """Network options (paper: the Fig. 3 trunk)."""
+    dqn: dict[str, Any]
+    """Overrides of :class:`DQNConfig` on top of the paper's values."""
+    seeds: tuple[int, ...] = (0, 1, 2)
+    """Seeds of ``reproduce`` (each seed: one training run per method)."""
+    eval_scenes: int | None = None
+    """Evaluate on at most this many scenes per split (``None``: all)."""
+    eval_stride: int = 1
+    """Evaluate from every ``eval_stride``-th start view of a scene (1: every one)."""
+    data_scenes: int | None = None
+    """``reproduce`` on a fresh synthetic set of this many scenes (``None``: the given data)."""
+    data_image_size: int = 128
+    """Image side of that fresh synthetic set."""
+    notes: str = ''
+    """What this budget changes from the paper, in a sentence."""
+
+    def dqn_config(self, task: str, seed: int, **overrides: Any) -> DQNConfig:
+        """The DQN settings of a run.
+
+        :param task: task name (sets the target-update period by family).
+        :param seed: run seed.
+        :param overrides: further overrides.
+        :return: the settings.
+        """
+        values = {**self.dqn, 'seed': seed, **overrides}
+        return DQNConfig.for_task(task_family(task), **values)
+
+    def train_config(self, task: str, **overrides: Any) -> TrainConfig:
+        """The run settings of a run.
+
+        :param task: task name.
+        :param overrides: fields of :class:`TrainConfig`.
+        :return: the settings.
+        """
+        episodes = (
+            self.aod_episodes if task_family(task) == 'aod' else self.gridworld_episodes[task]
+        )
+        values: dict[str, Any] = {'episodes': episodes, 'checkpoint_every': max(episodes // 10, 1)}
+        values.update(overrides)
+        return TrainConfig(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form."""
+        d = asdict(self)
+        d['net'] = self.net.to_dict()
+        return d
+
+
+_NARROW = (4, 8, 8, 8, 8)
+
+BUDGETS: dict[str, Budget] = {
+    'tiny': Budget(
+        name='tiny',
+        image_size=32,
+        aod_episodes=150,
+        gridworld_episodes={'gridworld10': 100, 'gridworld20': 100},
+        net=QNetConfig(channels=_NARROW),
+        dqn={
+            'batch_size': 16,
+            'buffer_size': 2000,
+            'learning_starts': 100,
+            'train_every': 4,
+            'target_update_episodes': 20,
+            'epsilon_decay_episodes': 100,
+        },
+        seeds=(0, 1, 2),
+        eval_scenes=3,
+        eval_stride=4,
+        data_scenes=4,
+        data_image_size=64,
+        notes='32 px images, narrow streams (4-8 channels), 150 episodes, batch 16, one '
+        'update every 4 steps, target update every 20 episodes, 4 fresh synthetic scenes',
+    ),
+    'small': Budget(
+        name='small',
+        image_size=32,
+        aod_episodes=1200,
+        gridworld_episodes={'gridworld10': 1500, 'gridworld20': 1500},
+        net=QNetConfig(),
+        dqn={
+            'batch_size': 32,
+            'learning_starts': 300,
+            'train_every': 2,
+            'target_update_episodes': 50,
+            'epsilon_decay_episodes': 700,
+        },
+        seeds=(0, 1, 2),
+        eval_scenes=None,
+        notes='32 px images, 1,200 AOD episodes, batch 32, one update every 2 steps, target '
+        'update every 50 episodes',
+    ),
+    'paper': Budget(
+        name='paper',
+        image_size=64,
+        aod_episodes=20_000,
+        gridworld_episodes={'gridworld10': 20_000, 'gridworld20': 40_000},
+        net=QNetConfig(),
+        dqn={'epsilon_decay_episodes': 5000},
+        seeds=(0, 1, 2),
+        notes="the paper's settings; AOD episodes (not in the paper) set to 20,000",
+    ),
+}
+"""The budgets ``reproduce`` knows."""
+
+
+def make_env(
+    task: str,
+    data: str | Path | Dataset | None,
+    split: str = 'seen',
+    image_size: int = 64,
+    seed: int | None = None,
+    **options: Any,
+) -> gym.Env:
+    """The environment of a task.
+
+    :param task: task name.
+    :param data: dataset (AOD tasks).
+    :param split: ``seen``, ``unseen`` or ``all`` (AOD tasks).
+    :param image_size: observation side.
+    :param seed: env seed.
+    :param options: passed to the env factory.
+    :return: the environment.
+    """
+    from bilinear_aod.envs import make_aod_env, make_gridworld_env
+
+    if task_family(task) == 'gridworld':
+        return make_gridworld_env(int(task.removeprefix('gridworld')), image_size, seed, **options)
+    if data is None:
+        raise ValueError(f'{task} needs a dataset')
+    dataset = data if isinstance(data, Dataset) else load_dataset(data)
+    return make_aod_env(dataset, split, task_variant(task), image_size, seed, **options)
+
+
+def env_factory(task: str, data: Any, image_size: int, **options: Any) -> Callable[[], gym.Env]:
+    """A function making the training environment of a task (seen scenes).
+
+    :param task: task name.
+    :param data: dataset.
+    :param image_size: observation side.
+    :param options: passed to :func:`make_env`.
+    :return: the factory.
+    """
+    return lambda: make_env(task, data, 'seen', image_size, **options)
+
+
+def with_budget_overrides(budget: Budget, **changes: Any) -> Budget:
+    """A copy of a budget with some fields changed (e.g. fewer seeds).
+
+    :param budget: the budget.
+    :param changes: fields to change.
+    :return: the new budget.
+    """
+    return replace(budget, **changes)

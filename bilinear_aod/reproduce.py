@@ -1,0 +1,536 @@
+"""``bilinear-aod reproduce``: the paper's Table 1 and Fig. 5, with seeds and confidence intervals.
+
+``table1`` trains every method (MAP, MOP1, MOP2 x linear, bilinear) with several seeds on the
+seen scenes, evaluates each run greedily from every start view of the seen and unseen scenes,
+and reports the mean SR and APL over seeds with 95 % confidence intervals from a two-level
+bootstrap (seeds, then episodes within a seed), beside the oracle and the random policy and
+the paper's own figures. ``fig5`` trains linear and bilinear on both Grid Worlds and plots the
+average score over training, as the paper's Fig. 5.
+
+Runs are cached: a run folder with ``result.json`` is not trained again, so an interrupted
+reproduction picks up where it stopped.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+import json
+import os
+from pathlib import Path
+import platform
+import time
+from typing import Any
+
+import numpy as np
+
+from bilinear_aod.experiments import Budget, env_factory, make_env, task_family
+from bilinear_aod.scenes.dataset import Dataset, load_dataset
+
+__all__ = ['PAPER_TABLE1', 'bootstrap_ci', 'reproduce_fig5', 'reproduce_table1']
+
+PAPER_TABLE1: dict[tuple[str, str], tuple[float, float, float, float]] = {
+    ('map', 'linear'): (0.962, 3.36, 0.683, 5.69),
+    ('map', 'bilinear'): (0.966, 3.29, 0.725, 5.73),
+    ('mop1', 'linear'): (0.822, 4.44, 0.624, 9.26),
+    ('mop1', 'bilinear'): (0.899, 6.32, 0.786, 8.83),
+    ('mop2', 'linear'): (0.819, 4.79, 0.558, 9.08),
+    ('mop2', 'bilinear'): (0.861, 5.16, 0.765, 8.62),
+}
+"""The paper's Table 1 on T-LESS: SR seen, APL seen, SR unseen, APL unseen."""
+
+
+def bootstrap_ci(
+    groups: Sequence[np.ndarray], n_boot: int = 2000, seed: int = 0, level: float = 0.95
+) -> tuple[float, float, float]:
+    """Mean over groups (seeds) of each group's mean, with a two-level bootstrap interval.
+
+    Each resample draws the groups with replacement, then the values within each drawn group
+    with replacement, and takes the mean of the group means.
+
+    :param groups: one array of per-episode values per seed (may be empty).
+    :param n_boot: resamples.
+    :param seed: generator seed.
+    :param level: coverage of the interval.
+    :return: ``(mean, low, high)``; NaN when there are no values.
+    """
+    groups = [np.asarray(g, dtype=float) for g in groups if len(g)]
+    if not groups:
+        return (float('nan'),) * 3
+    point = float(np.mean([g.mean() for g in groups]))
+    rng = np.random.default_rng(seed)
+    k = len(groups)
+    stats = np.empty(n_boot)
+    picks = rng.integers(k, size=(n_boot, k))
+    for b in range(n_boot):
+        means = [
+            groups[i][rng.integers(groups[i].size, size=groups[i].size)].mean() for i in picks[b]
+        ]
+        stats[b] = np.mean(means)
+    alpha = (1 - level) / 2
+    return point, float(np.quantile(stats, alpha)), float(np.quantile(stats, 1 - alpha))
+
+
+@dataclass
+class _Run:
+    variant: str
+    policy: str
+    seed: int
+    result: dict[str, Any]
+
+
+def _machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path('/proc/cpuinfo').read_text().splitlines():
+            if line.startswith('model name'):
+                cpu = line.split(':', 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import torch
+
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else 'no GPU'
+    return f'{cpu}, {os.cpu_count()} CPUs, {gpu}, torch {torch.__version__}'
+
+
+class _GreedyAdapter:
+    def __init__(self, greedy: Any, name: str) -> None:
+        self.greedy, self.name = greedy, name
+
+    def reset(self, seed: int | None = None) -> None:
+        pass
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
+        return self.greedy.act(obs)
+
+
+def _scene_subset(dataset: Dataset, split: str, limit: int | None) -> list[str]:
+    ids = dataset.splits[split] if split != 'all' else dataset.scene_ids
+    return ids[:limit] if limit else ids
+
+
+def _evaluate_policy(
+    make_policy: Callable[[Any], Any], task: str, dataset: Dataset, split: str, budget: Budget
+) -> dict[str, Any]:
+    """Evaluate ``make_policy(env)`` (the oracle reads the env it is made for)."""
+    from bilinear_aod.evaluate import evaluate
+
+    env = make_env(task, dataset, split, budget.image_size)
+    policy = make_policy(env)
+    res = evaluate(
+        env,
+        policy,
+        split=split,
+        scene_ids=_scene_subset(dataset, split, budget.eval_scenes),
+        start_stride=budget.eval_stride,
+    )
+    return {
+        **res.summary(),
+        'success': [int(e.success) for e in res.episodes],
+        'length': [e.path_length for e in res.episodes],
+    }
+
+
+def _train_and_evaluate(
+    variant: str,
+    policy: str,
+    seed: int,
+    dataset: Dataset,
+    budget: Budget,
+    run_dir: Path,
+    progress: bool,
+) -> dict[str, Any]:
+    from bilinear_aod.nets import QNetConfig
+    from bilinear_aod.train import train
+
+    task = f'aod-{variant}'
+    result_file = run_dir / 'result.json'
+    if result_file.is_file():
+        return json.loads(result_file.read_text())
+    t0 = time.perf_counter()
+    net = QNetConfig.from_dict({**budget.net.to_dict(), 'kind': policy})
+    trained = train(
+        env_factory(task, dataset, budget.image_size),
+        run_dir,
+        task=task,
+        dqn=budget.dqn_config(task, seed),
+        net=net,
+        config=budget.train_config(task, progress=progress, tensorboard=False),
+        resume=(run_dir / 'checkpoint.pt').exists(),
+    )
+    train_s = time.perf_counter() - t0
+    greedy = _GreedyAdapter(trained.agent.greedy_policy(), policy)
+    result = {
+        'variant': variant,
+        'policy': policy,
+        'seed': seed,
+        'train_seconds': train_s,
+        'episodes': trained.episodes,
+        'seen': _evaluate_policy(lambda env: greedy, task, dataset, 'seen', budget),
+        'unseen': _evaluate_policy(lambda env: greedy, task, dataset, 'unseen', budget),
+    }
+    result_file.write_text(json.dumps(result) + '\n')
+    return result
+
+
+def _prepare_data(budget: Budget, data: str | Path | None, out: Path) -> Dataset:
+    if budget.data_scenes is not None:
+        from bilinear_aod.scenes.synth import SynthConfig, generate_dataset
+
+        root = out / 'data'
+        if not (root / 'splits.json').is_file():
+            n = budget.data_scenes
+            cfg = SynthConfig(
+                n_scenes=n,
+                n_seen=max(1, round(n * 0.75)),
+                image_size=budget.data_image_size,
+                azimuth_step_deg=20.0,
+                seed=11,
+            )
+            generate_dataset(root, cfg, progress=False)
+        return load_dataset(root)
+    if data is None:
+        from bilinear_aod.paths import default_data_dir
+
+        data = default_data_dir()
+    return load_dataset(data)
+
+
+def _fmt_ci(mean: float, lo: float, hi: float, pct: bool) -> str:
+    if not np.isfinite(mean):
+        return 'n/a'
+    if pct:
+        return f'{mean:.1%} [{lo:.1%}, {hi:.1%}]'
+    return f'{mean:.2f} [{lo:.2f}, {hi:.2f}]'
+
+
+def reproduce_table1(
+    budget: Budget,
+    out: str | Path,
+    data: str | Path | None = None,
+    variants: Sequence[str] = ('map', 'mop1', 'mop2'),
+    policies: Sequence[str] = ('linear', 'bilinear'),
+    seeds: Sequence[int] | None = None,
+    progress: bool = True,
+    command: str = '',
+) -> dict[str, Any]:
+    """Train and evaluate every method of Table 1; write ``report.md``, ``table1.json``, PNGs.
+
+    :param budget: compute budget.
+    :param out: output folder (``runs/`` inside keeps every run).
+    :param data: dataset (ignored when the budget makes its own).
+    :param variants: AOD variants.
+    :param policies: network kinds.
+    :param seeds: seeds (the budget's by default).
+    :param progress: progress bars.
+    :param command: the command line, recorded in the report.
+    :return: the aggregated table.
+    """
+    from tqdm import tqdm
+
+    from bilinear_aod.envs.baselines import make_baseline
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    dataset = _prepare_data(budget, data, out)
+    seeds = tuple(seeds) if seeds is not None else budget.seeds
+    jobs = [(v, p, s) for v in variants for p in policies for s in seeds]
+    runs: list[_Run] = []
+    for v, p, s in tqdm(jobs, desc='table1 runs', disable=not progress):
+        res = _train_and_evaluate(v, p, s, dataset, budget, out / 'runs' / f'{v}-{p}-s{s}', False)
+        runs.append(_Run(v, p, s, res))
+    baselines: dict[tuple[str, str], dict[str, Any]] = {}
+    for v in variants:
+        for name in ('oracle', 'random'):
+            baselines[(v, name)] = {
+                split: _evaluate_policy(
+                    lambda env, n=name: make_baseline(n, env, 0),
+                    f'aod-{v}',
+                    dataset,
+                    split,
+                    budget,
+                )
+                for split in ('seen', 'unseen')
+            }
+    rows: list[dict[str, Any]] = []
+    for v in variants:
+        for p in (*policies, 'oracle', 'random'):
+            row: dict[str, Any] = {'variant': v, 'policy': p}
+            for split in ('seen', 'unseen'):
+                if p in policies:
+                    per_seed = [r.result[split] for r in runs if r.variant == v and r.policy == p]
+                else:
+                    per_seed = [baselines[(v, p)][split]]
+                succ = [np.array(e['success']) for e in per_seed]
+                lens = [np.array(e['length'])[np.array(e['success'], bool)] for e in per_seed]
+                row[f'sr_{split}'] = bootstrap_ci(succ)
+                row[f'apl_{split}'] = bootstrap_ci(lens)
+                row[f'episodes_{split}'] = int(sum(len(s) for s in succ))
+            row['seeds'] = len(seeds) if p in policies else 1
+            rows.append(row)
+    wall = time.perf_counter() - t0
+    table = {
+        'budget': budget.to_dict(),
+        'data': str(dataset.root),
+        'seeds': list(seeds),
+        'rows': rows,
+        'wall_seconds': wall,
+        'train_seconds': sum(r.result['train_seconds'] for r in runs),
+        'machine': _machine(),
+        'command': command,
+        'date': time.strftime('%Y-%m-%d'),
+    }
+    (out / 'table1.json').write_text(json.dumps(table, indent=1) + '\n')
+    _plot_table1(rows, variants, policies, out / 'table1.png')
+    _plot_training(runs, variants, policies, out / 'training_curves.png')
+    (out / 'report.md').write_text(_table1_markdown(table, variants, policies))
+    return table
+
+
+def _table1_markdown(
+    table: dict[str, Any], variants: Sequence[str], policies: Sequence[str]
+) -> str:
+    b = table['budget']
+    lines = [
+        '# Table 1 reproduced: linear vs bilinear dueling DQN on active object detection',
+        '',
+        f'- command: `{table["command"]}`',
+        f'- budget: **{b["name"]}** ({b["notes"]})',
+        f'- data: `{table["data"]}`; seeds {table["seeds"]}; every start view of the '
+        + ('evaluated scenes' if b['eval_scenes'] else 'seen and unseen scenes')
+        + (f' (every {b["eval_stride"]}th start view)' if b['eval_stride'] > 1 else ''),
+        f'- machine: {table["machine"]}',
+        f'- date: {table["date"]}; wall time {table["wall_seconds"] / 60:.1f} min '
+        f'(training {table["train_seconds"] / 60:.1f} min)',
+        '',
+        'Mean over seeds, 95 % bootstrap interval in brackets (seeds, then episodes). APL is '
+        'over successful episodes. Paper: the figures of its Table 1 on T-LESS, for reference '
+        '(a different dataset).',
+        '',
+        '| method | SR seen | APL seen | SR unseen | APL unseen | paper SR seen / unseen |',
+        '|---|---|---|---|---|---|',
+    ]
+    for row in table['rows']:
+        name = f'{row["variant"].upper()}-{row["policy"]}'
+        paper = PAPER_TABLE1.get((row['variant'], row['policy']))
+        ref = f'{paper[0]:.1%} / {paper[2]:.1%}' if paper else ''
+        lines.append(
+            f'| {name} | {_fmt_ci(*row["sr_seen"], True)} | {_fmt_ci(*row["apl_seen"], False)} '
+            f'| {_fmt_ci(*row["sr_unseen"], True)} | {_fmt_ci(*row["apl_unseen"], False)} '
+            f'| {ref} |'
+        )
+    lines += [
+        '',
+        '![SR with 95 % intervals](table1.png)',
+        '',
+        '![training](training_curves.png)',
+        '',
+    ]
+    return '\n'.join(lines)
+
+
+def _plot_table1(
+    rows: list[dict[str, Any]], variants: Sequence[str], policies: Sequence[str], path: Path
+) -> None:
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    names = [*policies, 'oracle', 'random']
+    colors = {'linear': '#4c72b0', 'bilinear': '#dd8452', 'oracle': '#55a868', 'random': '#8c8c8c'}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharey=True)
+    width = 0.8 / len(names)
+    for ax, split in zip(axes, ('seen', 'unseen')):
+        for j, name in enumerate(names):
+            xs, ys, err = [], [], [[], []]
+            for i, v in enumerate(variants):
+                row = next(r for r in rows if r['variant'] == v and r['policy'] == name)
+                m, lo, hi = row[f'sr_{split}']
+                xs.append(i + (j - (len(names) - 1) / 2) * width)
+                ys.append(m)
+                err[0].append(m - lo)
+                err[1].append(hi - m)
+            ax.bar(xs, ys, width, yerr=err, capsize=3, color=colors.get(name), label=name)
+        ax.set_xticks(range(len(variants)))
+        ax.set_xticklabels([v.upper() for v in variants])
+        ax.set_title(f'{split} scenes')
+        ax.set_ylim(0, 1.05)
+        ax.grid(axis='y', alpha=0.3)
+    axes[0].set_ylabel('success rate')
+    axes[1].legend(loc='upper right', fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _smooth(values: np.ndarray, window: int) -> np.ndarray:
+    if values.size == 0:
+        return values
+    window = max(1, min(window, values.size))
+    kernel = np.ones(window) / window
+    padded = np.concatenate([np.full(window - 1, values[0]), values])
+    return np.convolve(padded, kernel, mode='valid')
+
+
+def _episode_column(run_dir: Path, column: str) -> np.ndarray:
+    import csv
+
+    path = run_dir / 'episodes.csv'
+    if not path.is_file():
+        return np.empty(0)
+    with path.open() as fh:
+        return np.array([float(r[column]) for r in csv.DictReader(fh)])
+
+
+def _plot_training(
+    runs: list[_Run], variants: Sequence[str], policies: Sequence[str], path: Path
+) -> None:
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(variants), figsize=(4.2 * len(variants), 3.3), squeeze=False)
+    colors = {'linear': '#4c72b0', 'bilinear': '#dd8452'}
+    for ax, v in zip(axes[0], variants):
+        for p in policies:
+            curves = []
+            for r in runs:
+                if r.variant == v and r.policy == p:
+                    run_dir = path.parent / 'runs' / f'{v}-{p}-s{r.seed}'
+                    curves.append(_smooth(_episode_column(run_dir, 'charts/success'), 100))
+            if not curves:
+                continue
+            n = min(len(c) for c in curves)
+            arr = np.stack([c[:n] for c in curves])
+            x = np.arange(1, n + 1)
+            ax.plot(x, arr.mean(0), color=colors.get(p), label=p)
+            ax.fill_between(x, arr.min(0), arr.max(0), color=colors.get(p), alpha=0.2)
+        ax.set_title(f'{v.upper()}: training success (100-episode mean)', fontsize=9)
+        ax.set_xlabel('episode')
+        ax.set_ylim(0, 1.02)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel('success rate')
+    axes[0][-1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def reproduce_fig5(
+    budget: Budget,
+    out: str | Path,
+    tasks: Sequence[str] = ('gridworld10', 'gridworld20'),
+    policies: Sequence[str] = ('linear', 'bilinear'),
+    seeds: Sequence[int] | None = None,
+    progress: bool = True,
+    command: str = '',
+) -> dict[str, Any]:
+    """Train linear and bilinear on the Grid Worlds and plot the average score over training.
+
+    :param budget: compute budget.
+    :param out: output folder.
+    :param tasks: Grid World tasks.
+    :param policies: network kinds.
+    :param seeds: seeds (the budget's by default).
+    :param progress: progress bars.
+    :param command: the command line, recorded in the report.
+    :return: a summary.
+    """
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from tqdm import tqdm
+
+    from bilinear_aod.nets import QNetConfig
+    from bilinear_aod.train import train
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    seeds = tuple(seeds) if seeds is not None else budget.seeds
+    summary: dict[str, Any] = {'runs': {}}
+    jobs = [(t, p, s) for t in tasks for p in policies for s in seeds]
+    for t, p, s in tqdm(jobs, desc='fig5 runs', disable=not progress):
+        assert task_family(t) == 'gridworld'
+        run_dir = out / 'runs' / f'{t}-{p}-s{s}'
+        if (
+            not (run_dir / 'episodes.csv').is_file()
+            or (run_dir / 'checkpoint.pt').stat().st_size == 0
+        ):
+            train(
+                env_factory(t, None, budget.image_size),
+                run_dir,
+                task=t,
+                dqn=budget.dqn_config(t, s),
+                net=QNetConfig.from_dict({**budget.net.to_dict(), 'kind': p}),
+                config=budget.train_config(t, progress=False, tensorboard=False),
+                resume=(run_dir / 'checkpoint.pt').exists(),
+            )
+            (run_dir / 'done.json').write_text('{}\n')
+        ret = _episode_column(run_dir, 'charts/episodic_return')
+        summary['runs'][f'{t}-{p}-s{s}'] = {
+            'episodes': int(ret.size),
+            'last_10pct_score': float(ret[-max(1, ret.size // 10) :].mean()) if ret.size else None,
+        }
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 3.6), squeeze=False)
+    colors = {'linear': '#4c72b0', 'bilinear': '#dd8452'}
+    for ax, t in zip(axes[0], tasks):
+        for p in policies:
+            curves = [
+                _smooth(
+                    _episode_column(out / 'runs' / f'{t}-{p}-s{s}', 'charts/episodic_return'), 100
+                )
+                for s in seeds
+            ]
+            curves = [c for c in curves if c.size]
+            if not curves:
+                continue
+            n = min(c.size for c in curves)
+            arr = np.stack([c[:n] for c in curves])
+            x = np.arange(1, n + 1)
+            ax.plot(x, arr.mean(0), color=colors.get(p), label=p)
+            ax.fill_between(x, arr.min(0), arr.max(0), color=colors.get(p), alpha=0.2)
+        size = t.removeprefix('gridworld')
+        ax.set_title(f'Grid World {size} x {size}: average score (100-episode mean)', fontsize=9)
+        ax.set_xlabel('training episode')
+        ax.set_ylabel('score')
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / 'fig5.png', dpi=110)
+    plt.close(fig)
+    summary.update(
+        {
+            'budget': budget.to_dict(),
+            'seeds': list(seeds),
+            'wall_seconds': time.perf_counter() - t0,
+            'machine': _machine(),
+            'command': command,
+        }
+    )
+    (out / 'fig5.json').write_text(json.dumps(summary, indent=1) + '\n')
+    lines = [
+        '# Fig. 5 reproduced: average score over training on Grid World, linear vs bilinear',
+        '',
+        f'- command: `{command}`',
+        f'- budget: **{budget.name}** ({budget.notes}); seeds {list(seeds)}',
+        f'- machine: {summary["machine"]}; wall time {summary["wall_seconds"] / 60:.1f} min',
+        '',
+        '| run | episodes | score, last 10 % of episodes |',
+        '|---|---:|---:|',
+    ]
+    for name, r in summary['runs'].items():
+        score = r['last_10pct_score']
+        lines.append(
+            f'| {name} | {r["episodes"]} | {score:.3f} |'
+            if score is not None
+            else f'| {name} | 0 | n/a |'
+        )
+    lines += ['', '![Fig. 5](fig5.png)', '']
+    (out / 'report.md').write_text('\n'.join(lines))
+    return summary
