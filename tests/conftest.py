@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
 from bilinear_aod.scenes.synth import SynthConfig, generate_dataset
+
+# DDS traffic of the tests stays on this host: no multicast on the machine's network.
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
 TINY_SYNTH = SynthConfig(n_scenes=3, n_seen=2, image_size=64, azimuth_step_deg=20.0, seed=7)
 """Three 126-view scenes at 64 px: what the env, evaluation and learning tests run on."""

@@ -7,8 +7,8 @@ paper: -0.1 for bumping into a wall or the border (the agent stays where it is),
 is truncated), 0 otherwise.
 
 The paper does not publish its layouts, so ours are generated once from a seed and fixed:
-walls on about 30 % of the cells, redrawn until the goal is reachable and the shortest path is
-at least 1.2 times the Manhattan distance (the walls matter). :func:`layout` returns them
+each cell a wall with probability 0.3, redrawn until the goal is reachable and the shortest
+path is at least 1.2 times the Manhattan distance (the walls matter). :func:`layout` returns them
 and :func:`layout_text` draws them; ``docs/gridworld.md`` shows both default layouts. The
 episode limit (not in the paper) is ``10 * size`` steps.
 
@@ -69,7 +69,7 @@ def layout(
 
     :param size: cells per side.
     :param seed: layout seed (0 gives the documented layouts).
-    :param density: fraction of cells that are walls.
+    :param density: probability that a cell is drawn as a wall.
     :return: ``walls`` (``(size, size)`` bool, read-only), ``start`` and ``goal`` cells.
     """
     if size < 4:
