@@ -19,6 +19,7 @@ _VERB_MODULES: tuple[str, ...] = (
     'demo',
     'scenes',
     'train',
+    'train-offline',
     'evaluate',
     'reproduce',
     'bag',
@@ -45,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest='verb', metavar='VERB', required=True)
     for name in _VERB_MODULES:
-        importlib.import_module(f'bilinear_aod.cli.{name}').register(sub)
+        importlib.import_module(f'bilinear_aod.cli.{name.replace("-", "_")}').register(sub)
     return parser
 
 
