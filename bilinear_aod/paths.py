@@ -5,10 +5,17 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ['default_data_dir', 'repo_root']
+__all__ = ['DEFAULT_DATA_HELP', 'default_data_dir', 'repo_root']
 
 DATA_ENV = 'BILINEAR_AOD_DATA'
 """Environment variable naming the default dataset folder."""
+
+
+DEFAULT_DATA_HELP = (
+    'data/synth in the source checkout, else ~/.cache/bilinear_aod/synth; '
+    '$BILINEAR_AOD_DATA overrides'
+)
+"""How help texts name the default dataset folder (no machine-specific path)."""
 
 
 def repo_root() -> Path | None:

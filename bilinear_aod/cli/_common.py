@@ -9,7 +9,7 @@ from pathlib import Path
 import sys
 from typing import Any
 
-from bilinear_aod.paths import default_data_dir
+from bilinear_aod.paths import DEFAULT_DATA_HELP
 
 __all__ = ['add_data_arg', 'add_json_arg', 'emit_json', 'jsonable']
 
@@ -23,8 +23,7 @@ def add_data_arg(parser: argparse.ArgumentParser) -> None:
         '--data',
         type=Path,
         default=None,
-        help=f'dataset root (BOP / T-LESS layout); default: {default_data_dir()} '
-        '($BILINEAR_AOD_DATA overrides)',
+        help=f'dataset root (BOP / T-LESS layout); default: {DEFAULT_DATA_HELP}',
     )
 
 

@@ -23,7 +23,7 @@ from typing import Any
 
 from bilinear_aod.cli import CliError
 from bilinear_aod.cli._common import add_json_arg, emit_json
-from bilinear_aod.paths import default_data_dir
+from bilinear_aod.paths import DEFAULT_DATA_HELP, default_data_dir
 
 __all__ = ['ensure_dataset', 'register', 'run_demo']
 
@@ -61,7 +61,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         'in the package, bilinear_aod/data/bilinear_map)',
     )
     p.add_argument(
-        '--data', type=Path, default=None, help=f'dataset (default {default_data_dir()})'
+        '--data', type=Path, default=None, help=f'dataset (default: {DEFAULT_DATA_HELP})'
     )
     p.add_argument('--split', choices=('seen', 'unseen', 'all'), default='unseen')
     p.add_argument(

@@ -8,7 +8,7 @@ import sys
 import time
 
 from bilinear_aod.cli._common import add_json_arg, emit_json
-from bilinear_aod.paths import default_data_dir
+from bilinear_aod.paths import DEFAULT_DATA_HELP, default_data_dir
 
 __all__ = ['register']
 
@@ -45,7 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         'splits.json and targets.json. The same seed gives the same bytes.',
     )
     synth.add_argument(
-        '--out', type=Path, default=None, help=f'output folder (default: {default_data_dir()})'
+        '--out', type=Path, default=None, help=f'output folder (default: {DEFAULT_DATA_HELP})'
     )
     synth.add_argument('--scenes', type=int, default=20, help='number of scenes (default 20)')
     synth.add_argument('--seed', type=int, default=0, help='master seed (default 0)')
