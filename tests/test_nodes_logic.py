@@ -308,3 +308,11 @@ def test_recorder_records_only_the_topics_asked_for(tmp_path: Path) -> None:
     rec.close()
     with pytest.raises(ValueError, match='not in the graph'):
         RecorderParams(topics='image,camera')
+
+
+def test_docs_list_every_parameter_with_its_type_and_default() -> None:
+    text = (Path(__file__).resolve().parents[1] / 'docs' / 'nodes.md').read_text()
+    for cls in NODES.values():
+        for spec in param_specs(cls.PARAMS):
+            row = f'| `{spec.name}` | {spec.type.__name__} | `{spec.default!r}` |'
+            assert row in text, f'docs/nodes.md lacks {cls.NAME}: {row}'
