@@ -84,6 +84,9 @@ class DetectorNode(NodeLogic):
         super().__init__(params, ports)
         self.source = source or BopSceneSource(params.data or default_data_dir())
         self.stub = DetectorStub(params.detector_config())
+        # Detections are a function of (scene, view): computed once (boxes read masks, ~40 ms at
+        # 640 px), then served from here.
+        self._known: dict[tuple[str, int], list[Any]] = {}
         self._images: OrderedDict[int, Any] = OrderedDict()
         self._viewpoints: OrderedDict[int, Any] = OrderedDict()
         self.detections = 0
@@ -129,7 +132,10 @@ class DetectorNode(NodeLogic):
             index = int(vp.index)
             if not 0 <= index < scene.grid.n_views:
                 raise UnknownViewError(f'view index {index} is outside the grid')
-            found = self.stub.detect(scene, index, boxes=self.params.boxes)
+            found = self._known.get((scene.scene_id, index))
+            if found is None:
+                found = self.stub.detect(scene, index, boxes=self.params.boxes)
+                self._known[(scene.scene_id, index)] = found
         except UnknownViewError as exc:
             self.dropped += 1
             self.log.error(
