@@ -146,6 +146,8 @@ BUDGETS: dict[str, Budget] = {
             'train_every': 4,
             'target_update_episodes': 20,
             'epsilon_decay_episodes': 100,
+            'double_dqn': True,
+            'loss': 'huber',
         },
         seeds=(0, 1, 2),
         eval_scenes=3,
@@ -153,25 +155,28 @@ BUDGETS: dict[str, Budget] = {
         data_scenes=4,
         data_image_size=64,
         notes='32 px images, narrow streams (4-8 channels), 150 episodes, batch 16, one '
-        'update every 4 steps, target update every 20 episodes, 4 fresh synthetic scenes',
+        'update every 4 steps, target update every 20 episodes, double DQN with Huber loss, '
+        '4 fresh synthetic scenes',
     ),
     'small': Budget(
         name='small',
         image_size=32,
-        aod_episodes=1200,
+        aod_episodes=1000,
         gridworld_episodes={'gridworld10': 1500, 'gridworld20': 1500},
         net=QNetConfig(),
         dqn={
             'batch_size': 32,
             'learning_starts': 300,
-            'train_every': 2,
-            'target_update_episodes': 50,
-            'epsilon_decay_episodes': 700,
+            'train_every': 4,
+            'target_update_episodes': 25,
+            'epsilon_decay_episodes': 600,
+            'double_dqn': True,
+            'loss': 'huber',
         },
         seeds=(0, 1, 2),
         eval_scenes=None,
-        notes='32 px images, 1,200 AOD episodes, batch 32, one update every 2 steps, target '
-        'update every 50 episodes',
+        notes='32 px images, 1,000 AOD episodes, batch 32, one update every 4 steps, target '
+        'update every 25 episodes, double DQN with Huber loss',
     ),
     'paper': Budget(
         name='paper',

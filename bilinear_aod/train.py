@@ -74,6 +74,7 @@ from bilinear_aod.nets import QNetConfig
 
 __all__ = [
     'EPISODE_METRICS',
+    'BEST_DIR',
     'EVAL_CSV',
     'EPISODES_CSV',
     'EvalCallback',
@@ -91,6 +92,8 @@ EPISODES_CSV = 'episodes.csv'
 """Per-episode metrics file in the run folder."""
 EVAL_CSV = 'eval.csv'
 """Evaluation metrics file in the run folder."""
+BEST_DIR = 'best'
+"""Sub-folder holding the best checkpoint by :attr:`TrainConfig.keep_best`."""
 
 EPISODE_METRICS: tuple[str, ...] = (
     'charts/episodic_return',
@@ -142,6 +145,11 @@ class TrainConfig:
     """Show a tqdm progress bar."""
     torch_threads: int | None = None
     """Set torch's intra-op thread count for the run (process-wide); ``None``: leave it."""
+    keep_best: str | None = None
+    """An evaluation metric (e.g. ``eval/success_rate``): whenever it beats its best value so
+    far, the agent is also saved to ``<run folder>/best/`` (a run folder of its own, with the
+    episode and value in its config's ``extra.best``). ``None``: no best copy. Select on
+    seen-scene evaluations, not on the unseen scenes a result is reported on."""
 
     def __post_init__(self) -> None:
         """Check the settings.
@@ -363,6 +371,16 @@ class _CsvLog:
         self._file.close()
 
 
+def _previous_best(run_dir: Path, metric: str | None) -> float:
+    """The best value a resumed run had reached (``-inf`` when there is no best copy)."""
+    if metric is None or not (run_dir / BEST_DIR / CHECKPOINT_FILE).is_file():
+        return -math.inf
+    from bilinear_aod.agents.checkpoint import read_run_config
+
+    best = read_run_config(run_dir / BEST_DIR).extra.get('best', {})
+    return float(best.get(metric, -math.inf))
+
+
 def _isnan(value: object) -> bool:
     return isinstance(value, float) and math.isnan(value)
 
@@ -441,6 +459,7 @@ def train(
         env_seed = agent.config.seed if cfg.env_seed is None else cfg.env_seed
         result = TrainResult(run_dir=run_dir, agent=agent, episodes=start, resumed=resumed)
         recent: deque[tuple[float, float]] = deque(maxlen=100)
+        best_value = _previous_best(run_dir, cfg.keep_best) if resumed else -math.inf
         t0, steps0 = time.perf_counter(), agent.steps
         bar = tqdm(
             total=cfg.episodes, initial=start, disable=not cfg.progress, unit='ep', desc=task
@@ -506,6 +525,13 @@ def train(
                             columns = ['episode', *sorted(eval_metrics)]
                             eval_log = _CsvLog(run_dir / EVAL_CSV, columns, keep)
                         eval_log.write({'episode': agent.episodes, **eval_metrics})
+                        value = eval_metrics.get(cfg.keep_best) if cfg.keep_best else None
+                        if value is not None and value > best_value:
+                            best_value = float(value)
+                            best = {'episode': agent.episodes, cfg.keep_best: best_value}
+                            save_checkpoint(
+                                run_dir / BEST_DIR, agent, task=task, extra={**extra, 'best': best}
+                            )
                         if writer is not None:
                             for k, v in eval_metrics.items():
                                 writer.add_scalar(k, v, agent.episodes)

@@ -42,6 +42,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--episodes', type=int, default=None, help='training episodes')
     p.add_argument('--image-size', type=int, default=None, help='observation side, pixels')
     p.add_argument('--eval-every', type=int, default=None, help='greedy evaluation period')
+    p.add_argument(
+        '--eval-split',
+        choices=('seen', 'unseen'),
+        default='seen',
+        help='scenes of the periodic evaluation (default seen: select models on seen scenes)',
+    )
+    p.add_argument(
+        '--eval-episodes', type=int, default=100, help='episodes per periodic evaluation (100)'
+    )
+    p.add_argument(
+        '--keep-best',
+        action='store_true',
+        help='also keep the checkpoint with the best periodic evaluation in OUT/best/',
+    )
     p.add_argument('--resume', action='store_true', help='continue the run in --out')
     p.add_argument('--threads', type=int, default=None, help='torch CPU threads')
     p.add_argument('--device', default='cpu', help='torch device (cpu, cuda)')
@@ -97,6 +111,8 @@ def _run(args: argparse.Namespace) -> int:
             train_over['eval_every'] = args.eval_every
         if args.threads is not None:
             train_over['torch_threads'] = args.threads
+        if args.keep_best:
+            train_over['keep_best'] = 'eval/success_rate'
         train_over['progress'] = not (args.no_progress or args.json)
         config = budget.train_config(args.task, **train_over)
     except (TypeError, ValueError) as exc:
