@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+import json
 import os
 from pathlib import Path
 import random
@@ -157,7 +158,9 @@ def test_a_policy_killed_mid_episode_and_restarted_leaves_an_aborted_episode(
     second = _policy(tmp_path, synth_root, behaviour='random', schedule='random', episodes=3)
     launcher.start('policy', second)
     _wait(launcher, 'policy')
-    assert set(launcher.stop().values()) == {0}
+    status = launcher.stop()
+    bad = {n: v for n, v in status.items() if v}
+    assert not bad, (bad, [launcher.nodes[n].log()[-1500:] for n in bad])
     episodes = list(iter_episodes(bag))
     aborted = [e for e in episodes if e.outcome == 'aborted']
     assert len(aborted) == 1 and 'stopped without closing it' in aborted[0].message
@@ -202,3 +205,20 @@ def test_an_idle_node_wakes_only_for_its_tick_and_the_interrupt_bound(synth_root
         run.close()
     per_second = 1.0 / min(run.node.tick_period_s, dds.Bus.max_block)
     assert 1 <= woke <= 2.0 * per_second + 3, woke
+
+
+def test_the_node_verb_names_bad_parameters_and_lists_good_ones(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    from bilinear_aod.cli import main
+
+    assert main(['node', 'policy', '--param', 'episdoes=3']) == 2
+    assert "unknown parameter 'episdoes'" in capsys.readouterr().err
+    bad = tmp_path / 'p.yaml'
+    bad.write_text('policy:\n  ros__parameters:\n    view_timeout_s: soon\n')
+    assert main(['node', 'policy', '--params-file', str(bad)]) == 2
+    assert "'view_timeout_s' must be a float" in capsys.readouterr().err
+    assert main(['node', 'detector', '--list-params', '--json']) == 0
+    listed = json.loads(capsys.readouterr().out)
+    assert listed['node'] == 'detector_stub'
+    assert {p['name'] for p in listed['parameters']} >= {'threshold', 'data', 'boxes'}

@@ -158,7 +158,12 @@ class NodeRun:
             self.node.close()
             deadline = time.monotonic() + _FLUSH_S
             for pub in self.publishers.values():
-                pub.flush(max(deadline - time.monotonic(), 0.01))
+                try:
+                    acked = pub.flush(max(deadline - time.monotonic(), 0.01))
+                except AttributeError:  # cyclonedds-python 11 raises this on a timeout
+                    acked = False
+                if not acked:  # e.g. a reader of a killed process that has not expired yet
+                    self.log.warning(f'not every reader acknowledged {pub.topic} in time')
         finally:
             self.bus.close()
 
