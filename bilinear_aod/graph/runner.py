@@ -96,9 +96,11 @@ class NodeRun:
         self.bus = bus
         self.log = logging.getLogger(f'bilinear_aod.node.{bus.node_name}')
         self._stop = threading.Event()
-        self.publishers: dict[str, Publisher] = {t: bus.publisher(t) for t in cls.PUBLISHES}
+        self.publishers: dict[str, Publisher] = {}
         self.subscriptions: dict[str, Subscription] = {}
         ports = Ports(publish=self._publish, log=self.log, matched=self._matched)
+        # Heavy loading first, then readers, then writers: a peer that sees this node's
+        # writers (the policy waits for them) knows that its readers exist too.
         if make is not None:
             self.node = make(params, ports)
         elif 'namespace' in inspect.signature(cls).parameters:  # the recorder names topics
@@ -109,6 +111,7 @@ class NodeRun:
             self.subscriptions[topic] = bus.subscribe(
                 topic, self._guarded(topic, handler), raw=cls.RAW
             )
+        self.publishers.update({t: bus.publisher(t) for t in cls.PUBLISHES})
         self.exit_when_done = bool(getattr(params, 'exit_when_done', False))
 
     def _publish(self, topic: str, msg: Any) -> None:

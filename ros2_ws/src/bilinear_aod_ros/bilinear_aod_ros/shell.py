@@ -53,10 +53,7 @@ class LogicNode(Node):
             self.declare_parameter(spec.name, spec.default, descriptor)
             values[spec.name] = self.get_parameter(spec.name).value
         params = build_params(logic_cls.PARAMS, values, self.get_name())
-        self._publishers_by_topic = {
-            name: self.create_publisher(ros_class(topic_spec(name).typename), name, QOS_DEPTH)
-            for name in logic_cls.PUBLISHES
-        }
+        self._publishers_by_topic = {}
         ports = Ports(
             publish=self._publish,
             log=self.get_logger(),
@@ -67,7 +64,6 @@ class LogicNode(Node):
             self.logic = logic_cls(params, ports, namespace=self.get_namespace())
         else:
             self.logic = logic_cls(params, ports)
-        self._subscribed = set()
         for name, handler in self.logic.subscriptions().items():
             typename = topic_spec(name).typename
             self.create_subscription(
@@ -77,7 +73,11 @@ class LogicNode(Node):
                 QOS_DEPTH,
                 raw=logic_cls.RAW,
             )
-            self._subscribed.add(name)
+        # writers last: a peer that sees them (the policy waits for them) sees a ready node
+        for name in logic_cls.PUBLISHES:
+            self._publishers_by_topic[name] = self.create_publisher(
+                ros_class(topic_spec(name).typename), name, QOS_DEPTH
+            )
         self._exit_when_done = bool(getattr(params, 'exit_when_done', False))
         self.create_timer(logic_cls.tick_period_s, self._tick)
 
