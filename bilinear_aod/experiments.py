@@ -91,6 +91,12 @@ class Budget:
     """Evaluate on at most this many scenes per split (``None``: all)."""
     eval_stride: int = 1
     """Evaluate from every ``eval_stride``-th start view of a scene (1: every one)."""
+    select_every: int | None = None
+    """Model selection: every this many episodes, run the greedy policy on
+    ``select_episodes`` episodes of the *seen* scenes and keep the best checkpoint, which is
+    the one evaluated (``None``: evaluate the last checkpoint)."""
+    select_episodes: int = 100
+    """Episodes of each model-selection evaluation."""
     data_scenes: int | None = None
     """``reproduce`` on a fresh synthetic set of this many scenes (``None``: the given data)."""
     data_image_size: int = 128
@@ -175,8 +181,10 @@ BUDGETS: dict[str, Budget] = {
         },
         seeds=(0, 1, 2),
         eval_scenes=None,
+        select_every=100,
         notes='32 px images, 1,000 AOD episodes, batch 32, one update every 4 steps, target '
-        'update every 25 episodes, double DQN with Huber loss',
+        'update every 25 episodes, double DQN with Huber loss, the best of 10 checkpoints by '
+        'seen-scene success',
     ),
     'paper': Budget(
         name='paper',

@@ -141,8 +141,9 @@ def _train_and_evaluate(
     run_dir: Path,
     progress: bool,
 ) -> dict[str, Any]:
+    from bilinear_aod.agents.checkpoint import load_policy
     from bilinear_aod.nets import QNetConfig
-    from bilinear_aod.train import train
+    from bilinear_aod.train import BEST_DIR, make_greedy_eval, train
 
     task = f'aod-{variant}'
     result_file = run_dir / 'result.json'
@@ -150,23 +151,34 @@ def _train_and_evaluate(
         return json.loads(result_file.read_text())
     t0 = time.perf_counter()
     net = QNetConfig.from_dict({**budget.net.to_dict(), 'kind': policy})
+    select: dict[str, Any] = {}
+    eval_cb = None
+    if budget.select_every:
+        select = {'eval_every': budget.select_every, 'keep_best': 'eval/success_rate'}
+        eval_cb = make_greedy_eval(
+            lambda: make_env(task, dataset, 'seen', budget.image_size),
+            episodes=budget.select_episodes,
+        )
     trained = train(
         env_factory(task, dataset, budget.image_size),
         run_dir,
         task=task,
         dqn=budget.dqn_config(task, seed),
         net=net,
-        config=budget.train_config(task, progress=progress, tensorboard=False),
+        config=budget.train_config(task, progress=progress, tensorboard=False, **select),
+        eval_callback=eval_cb,
         resume=(run_dir / 'checkpoint.pt').exists(),
     )
     train_s = time.perf_counter() - t0
-    greedy = _GreedyAdapter(trained.agent.greedy_policy(), policy)
+    chosen = run_dir / BEST_DIR if (run_dir / BEST_DIR / 'checkpoint.pt').is_file() else run_dir
+    greedy = _GreedyAdapter(load_policy(chosen), policy)
     result = {
         'variant': variant,
         'policy': policy,
         'seed': seed,
         'train_seconds': train_s,
         'episodes': trained.episodes,
+        'evaluated': str(chosen.relative_to(run_dir.parent.parent)),
         'seen': _evaluate_policy(lambda env: greedy, task, dataset, 'seen', budget),
         'unseen': _evaluate_policy(lambda env: greedy, task, dataset, 'unseen', budget),
     }
@@ -367,12 +379,13 @@ def _plot_table1(
 
 
 def _smooth(values: np.ndarray, window: int) -> np.ndarray:
+    """Mean of the last ``window`` values at every point (fewer at the start)."""
     if values.size == 0:
         return values
-    window = max(1, min(window, values.size))
-    kernel = np.ones(window) / window
-    padded = np.concatenate([np.full(window - 1, values[0]), values])
-    return np.convolve(padded, kernel, mode='valid')
+    csum = np.concatenate([[0.0], np.cumsum(values, dtype=float)])
+    idx = np.arange(1, values.size + 1)
+    lo = np.maximum(idx - window, 0)
+    return (csum[idx] - csum[lo]) / (idx - lo)
 
 
 def _episode_column(run_dir: Path, column: str) -> np.ndarray:

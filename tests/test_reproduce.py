@@ -1,0 +1,69 @@
+"""``reproduce``: the bootstrap, and a tiny Table 1 end to end (MAP and MOP2, three seeds)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bilinear_aod.cli import main
+from bilinear_aod.reproduce import _smooth, bootstrap_ci
+
+
+def test_bootstrap_interval_covers_the_mean_and_shrinks_with_data():
+    rng = np.random.default_rng(0)
+    small = [rng.random(20) < 0.6 for _ in range(3)]
+    large = [rng.random(2000) < 0.6 for _ in range(3)]
+    m1, lo1, hi1 = bootstrap_ci(small)
+    m2, lo2, hi2 = bootstrap_ci(large)
+    assert lo1 <= m1 <= hi1 and lo2 <= m2 <= hi2
+    assert hi2 - lo2 < hi1 - lo1
+    assert abs(m2 - 0.6) < 0.03
+    assert np.isnan(bootstrap_ci([np.array([])])[0])
+    constant = bootstrap_ci([np.ones(5), np.ones(7)])
+    assert constant == (1.0, 1.0, 1.0)
+
+
+def test_smoothing_uses_partial_windows():
+    out = _smooth(np.array([1.0, 0.0, 1.0, 1.0]), 2)
+    assert out.tolist() == [1.0, 0.5, 0.5, 1.0]
+
+
+@pytest.mark.slow
+def test_tiny_table1_end_to_end(tmp_path, capsys):
+    out = tmp_path / 'table1'
+    args = [
+        'reproduce',
+        'table1',
+        '--budget',
+        'tiny',
+        '--out',
+        str(out),
+        '--variants',
+        'map',
+        'mop2',
+        '--threads',
+        '2',
+    ]
+    assert main(args) == 0
+    table = json.loads((out / 'table1.json').read_text())
+    rows = {(r['variant'], r['policy']): r for r in table['rows']}
+    assert set(rows) == {
+        (v, p) for v in ('map', 'mop2') for p in ('linear', 'bilinear', 'oracle', 'random')
+    }
+    assert rows[('map', 'oracle')]['sr_unseen'][0] == 1.0
+    for row in rows.values():
+        for key in ('sr_seen', 'sr_unseen'):
+            mean, lo, hi = row[key]
+            assert 0.0 <= lo <= mean <= hi <= 1.0
+        assert row['seeds'] == (3 if row['policy'] in ('linear', 'bilinear') else 1)
+    runs = sorted(p.name for p in (out / 'runs').iterdir())
+    assert len(runs) == 12
+    report = (out / 'report.md').read_text()
+    assert 'MAP-bilinear' in report and 'MOP2-linear' in report and 'seeds [0, 1, 2]' in report
+    assert (out / 'table1.png').stat().st_size > 10_000
+    # A second call reuses every cached run and gives the same table.
+    assert main(args) == 0
+    again = json.loads((out / 'table1.json').read_text())
+    assert again['rows'] == table['rows']
