@@ -23,6 +23,7 @@ from typing import Any
 import gymnasium as gym
 
 from bilinear_aod.agents.dqn import DQNConfig
+from bilinear_aod.names import AOD_TASKS, BUDGET_NAMES, GRIDWORLD_TASKS, TASKS
 from bilinear_aod.nets import QNetConfig
 from bilinear_aod.scenes.dataset import Dataset, load_dataset
 from bilinear_aod.train import TrainConfig
@@ -37,11 +38,6 @@ __all__ = [
     'task_family',
     'task_variant',
 ]
-
-AOD_TASKS: tuple[str, ...] = ('aod-map', 'aod-mop1', 'aod-mop2')
-GRIDWORLD_TASKS: tuple[str, ...] = ('gridworld10', 'gridworld20')
-TASKS: tuple[str, ...] = AOD_TASKS + GRIDWORLD_TASKS
-"""Every task name ``train`` accepts."""
 
 
 def task_family(task: str) -> str:
@@ -198,6 +194,7 @@ BUDGETS: dict[str, Budget] = {
     ),
 }
 """The budgets ``reproduce`` knows."""
+assert tuple(sorted(BUDGETS)) == BUDGET_NAMES
 
 
 def make_env(

@@ -17,7 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     :param sub: the top-level subparsers.
     """
-    from bilinear_aod.experiments import BUDGETS
+    from bilinear_aod.names import BUDGET_NAMES
 
     p = sub.add_parser(
         'reproduce',
@@ -28,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         'Runs are cached in OUT/runs/: rerunning continues an interrupted reproduction.',
     )
     p.add_argument('what', choices=('table1', 'fig5'))
-    p.add_argument('--budget', choices=sorted(BUDGETS), default='tiny')
+    p.add_argument('--budget', choices=BUDGET_NAMES, default='tiny')
     p.add_argument('--out', type=Path, required=True, help='output folder')
     add_data_arg(p)
     p.add_argument('--seeds', type=int, nargs='+', default=None, help='seeds (budget default)')

@@ -21,7 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     :param sub: the top-level subparsers.
     """
-    from bilinear_aod.experiments import BUDGETS, TASKS
+    from bilinear_aod.names import BUDGET_NAMES, TASKS
 
     p = sub.add_parser(
         'train',
@@ -36,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--policy', required=True, choices=('linear', 'bilinear'))
     add_data_arg(p)
     p.add_argument('--out', type=Path, required=True, help='run folder (must not hold a run)')
-    p.add_argument('--budget', choices=sorted(BUDGETS), default='paper', help='preset (paper)')
+    p.add_argument('--budget', choices=BUDGET_NAMES, default='paper', help='preset (paper)')
     p.add_argument('--config', type=Path, default=None, help='YAML or JSON settings file')
     p.add_argument('--seed', type=int, default=0, help='seed of weights, exploration, episodes')
     p.add_argument('--episodes', type=int, default=None, help='training episodes')

@@ -18,7 +18,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     :param sub: the top-level subparsers.
     """
-    from bilinear_aod.experiments import AOD_TASKS, BUDGETS
+    from bilinear_aod.names import AOD_TASKS, BUDGET_NAMES
 
     p = sub.add_parser(
         'train-offline',
@@ -33,7 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--task', default='aod-map', choices=AOD_TASKS)
     p.add_argument('--policy', required=True, choices=('linear', 'bilinear'))
     p.add_argument('--out', type=Path, required=True, help='run folder (must not hold a run)')
-    p.add_argument('--budget', choices=sorted(BUDGETS), default='paper', help='network preset')
+    p.add_argument('--budget', choices=BUDGET_NAMES, default='paper', help='network preset')
     p.add_argument('--updates', type=int, default=20_000, help='gradient updates (20,000)')
     p.add_argument('--sync', type=int, default=500, help='target sync period, updates (500)')
     p.add_argument('--batch-size', type=int, default=None, help='mini-batch (budget default)')

@@ -360,7 +360,13 @@ class Publisher:
         :param timeout: seconds.
         :return: whether all samples were acknowledged in time.
         """
-        return self._live('flush').wait_for_acks(duration(seconds=timeout))
+        writer = self._live('flush')
+        try:
+            return bool(writer.wait_for_acks(duration(seconds=timeout)))
+        except AttributeError:
+            # cyclonedds-python 11 raises AttributeError (a missing DDS_RETCODE_TIMEOUT
+            # constant) instead of returning False when the acknowledgements time out.
+            return False
 
     def matched(self) -> int:
         """Number of readers this writer is matched with now."""

@@ -168,7 +168,7 @@ TOPICS: tuple[TopicSpec, ...] = (
         'episode',
         _OURS + 'EpisodeEvent',
         ('policy', 'viewpoint_server'),
-        ('episode_recorder',),
+        ('policy', 'episode_recorder'),
         'Episode start, steps and end with success and path length; errors and aborts.',
     ),
 )

@@ -1,0 +1,14 @@
+"""Names the command line offers before anything heavy (torch) is imported."""
+
+from __future__ import annotations
+
+__all__ = ['AOD_TASKS', 'BUDGET_NAMES', 'GRIDWORLD_TASKS', 'TASKS']
+
+AOD_TASKS: tuple[str, ...] = ('aod-map', 'aod-mop1', 'aod-mop2')
+"""Active object detection tasks, one per variant of the paper's Table 1."""
+GRIDWORLD_TASKS: tuple[str, ...] = ('gridworld10', 'gridworld20')
+"""The paper's Grid Worlds."""
+TASKS: tuple[str, ...] = AOD_TASKS + GRIDWORLD_TASKS
+"""Every task name ``train`` accepts."""
+BUDGET_NAMES: tuple[str, ...] = ('paper', 'small', 'tiny')
+"""Compute budgets of ``train`` and ``reproduce`` (see :mod:`bilinear_aod.experiments`)."""
