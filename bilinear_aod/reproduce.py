@@ -94,17 +94,6 @@ def _machine() -> str:
     return f'{cpu}, {os.cpu_count()} CPUs, {gpu}, torch {torch.__version__}'
 
 
-class _GreedyAdapter:
-    def __init__(self, greedy: Any, name: str) -> None:
-        self.greedy, self.name = greedy, name
-
-    def reset(self, seed: int | None = None) -> None:
-        pass
-
-    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
-        return self.greedy.act(obs)
-
-
 def _scene_subset(dataset: Dataset, split: str, limit: int | None) -> list[str]:
     ids = dataset.splits[split] if split != 'all' else dataset.scene_ids
     return ids[:limit] if limit else ids
@@ -142,6 +131,7 @@ def _train_and_evaluate(
     progress: bool,
 ) -> dict[str, Any]:
     from bilinear_aod.agents.checkpoint import load_policy
+    from bilinear_aod.envs.baselines import QPolicy
     from bilinear_aod.nets import QNetConfig
     from bilinear_aod.train import BEST_DIR, make_greedy_eval, train
 
@@ -171,7 +161,7 @@ def _train_and_evaluate(
     )
     train_s = time.perf_counter() - t0
     chosen = run_dir / BEST_DIR if (run_dir / BEST_DIR / 'checkpoint.pt').is_file() else run_dir
-    greedy = _GreedyAdapter(load_policy(chosen), policy)
+    greedy = QPolicy(load_policy(chosen), policy)
     result = {
         'variant': variant,
         'policy': policy,

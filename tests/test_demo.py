@@ -78,7 +78,7 @@ def test_a_checkpoint_acts_in_the_graph_as_in_process(
     tmp_path: Path, synth_root: Path, tiny_checkpoint: Path
 ) -> None:
     from bilinear_aod.agents.checkpoint import load_policy
-    from bilinear_aod.cli.evaluate import CheckpointPolicy
+    from bilinear_aod.envs.baselines import QPolicy
     from bilinear_aod.episodes import iter_episodes
 
     done = _demo(
@@ -94,7 +94,7 @@ def test_a_checkpoint_acts_in_the_graph_as_in_process(
     report = json.loads(done.stdout)
     assert report['graph'][0]['policy'] == 'bilinear' and report['graph'][0]['counted'] == 8
     env = make_aod_env(synth_root, split='unseen')
-    greedy = CheckpointPolicy(load_policy(tiny_checkpoint), 'bilinear')
+    greedy = QPolicy(load_policy(tiny_checkpoint), 'bilinear')
     want = evaluate(env, greedy).episodes[:8]
     episodes = sorted(iter_episodes(tmp_path / report['bag']), key=lambda e: e.episode_id)
     assert [(e.view_indices, e.actions, e.success) for e in episodes] == [

@@ -13,25 +13,12 @@ import torch
 
 from bilinear_aod.agents.dqn import DQNConfig
 from bilinear_aod.envs import AODEnv
-from bilinear_aod.envs.baselines import make_baseline
+from bilinear_aod.envs.baselines import QPolicy, make_baseline
 from bilinear_aod.evaluate import evaluate
 from bilinear_aod.nets import QNetConfig
 from bilinear_aod.scenes import load_dataset
 from bilinear_aod.task import TaskConfig
 from bilinear_aod.train import TrainConfig, train
-
-
-class _Greedy:
-    name = 'bilinear'
-
-    def __init__(self, greedy) -> None:
-        self.greedy = greedy
-
-    def reset(self, seed=None) -> None:
-        pass
-
-    def act(self, obs, info) -> int:
-        return self.greedy.act(obs)
 
 
 @pytest.mark.slow
@@ -66,9 +53,9 @@ def test_bilinear_dqn_beats_random_on_a_seen_scene(synth_root, tmp_path):
         net=net,
         config=TrainConfig(episodes=300, progress=False, tensorboard=False, checkpoint_every=None),
     )
-    learned = evaluate(env, _Greedy(result.agent.greedy_policy()))
+    learned = evaluate(env, QPolicy(result.agent.greedy_policy()))
     random = evaluate(env, make_baseline('random', env, 0))
-    before = evaluate(env, _Greedy(untrained.greedy_policy()))
+    before = evaluate(env, QPolicy(untrained.greedy_policy()))
     assert learned.sr >= random.sr + 0.15, (learned.sr, random.sr)
     assert learned.apl < random.apl
     assert before.sr <= learned.sr - 0.2, (before.sr, learned.sr)

@@ -7,33 +7,11 @@ import json
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from bilinear_aod.cli import CliError
 from bilinear_aod.cli._common import add_data_arg, add_json_arg, emit_json, jsonable
 from bilinear_aod.paths import default_data_dir
 
-__all__ = ['CheckpointPolicy', 'register']
-
-
-class CheckpointPolicy:
-    """A trained Q-network as an evaluation policy (greedy, batch 1)."""
-
-    def __init__(self, greedy: Any, name: str) -> None:
-        """Wrap a :class:`~bilinear_aod.agents.dqn.GreedyPolicy`.
-
-        :param greedy: the greedy policy.
-        :param name: name in reports (e.g. ``bilinear``).
-        """
-        self.greedy = greedy
-        self.name = name
-
-    def reset(self, seed: int | None = None) -> None:
-        """Nothing to reset: the policy is deterministic."""
-
-    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
-        """The greedy action."""
-        return self.greedy.act(obs)
+__all__ = ['register']
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -77,7 +55,7 @@ def _variant_of_task(task: str) -> str | None:
 
 def _run(args: argparse.Namespace) -> int:
     from bilinear_aod.envs import make_aod_env
-    from bilinear_aod.envs.baselines import make_baseline
+    from bilinear_aod.envs.baselines import QPolicy, make_baseline
     from bilinear_aod.evaluate import evaluate, markdown_table
     from bilinear_aod.scenes.dataset import load_dataset
 
@@ -112,7 +90,7 @@ def _run(args: argparse.Namespace) -> int:
             obs_shape=env.observation_space.shape,
             n_actions=int(env.action_space.n),
         )
-        policies.append(('checkpoint', CheckpointPolicy(greedy, greedy.net.config.kind)))
+        policies.append(('checkpoint', QPolicy(greedy)))
         if not args.no_baselines:
             policies += [(n, make_baseline(n, env, args.seed)) for n in ('oracle', 'random')]
     else:

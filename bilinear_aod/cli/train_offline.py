@@ -101,9 +101,8 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace, result: Any, image_size: int) -> list[dict[str, Any]]:
-    from bilinear_aod.cli.evaluate import CheckpointPolicy
     from bilinear_aod.envs import make_aod_env
-    from bilinear_aod.envs.baselines import make_baseline
+    from bilinear_aod.envs.baselines import QPolicy, make_baseline
     from bilinear_aod.evaluate import evaluate
     from bilinear_aod.experiments import task_variant
 
@@ -113,7 +112,7 @@ def _evaluate(args: argparse.Namespace, result: Any, image_size: int) -> list[di
     env = make_aod_env(
         data, split='unseen', variant=task_variant(args.task), image_size=image_size
     )
-    learned = CheckpointPolicy(result.agent.greedy_policy(), f'offline-{args.policy}')
+    learned = QPolicy(result.agent.greedy_policy(), f'offline-{args.policy}')
     rows = []
     for pol in (learned, make_baseline('random', env, 0), make_baseline('oracle', env)):
         rows.append(evaluate(env, pol, split='unseen').summary())

@@ -13,7 +13,7 @@ import numpy as np
 
 from bilinear_aod.envs.aod import AODEnv
 
-__all__ = ['OraclePolicy', 'Policy', 'RandomPolicy', 'make_baseline']
+__all__ = ['OraclePolicy', 'Policy', 'QPolicy', 'RandomPolicy', 'make_baseline']
 
 
 @runtime_checkable
@@ -81,6 +81,32 @@ class RandomPolicy:
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
         """A uniformly random action."""
         return int(self.rng.integers(self.n_actions))
+
+
+class QPolicy:
+    """A trained Q-network as a policy: greedy, batch 1, deterministic."""
+
+    def __init__(self, greedy: Any, name: str | None = None) -> None:
+        """Wrap anything with ``act(obs)`` and ``q_values(obs)``.
+
+        :param greedy: e.g. :class:`~bilinear_aod.agents.dqn.GreedyPolicy` (from
+            ``load_policy(run)`` or ``agent.greedy_policy()``).
+        :param name: name in reports (default: the network kind, e.g. ``bilinear``).
+        """
+        self.greedy = greedy
+        net = getattr(greedy, 'net', None)
+        self.name = name or (net.config.kind if net is not None else 'q-network')
+
+    def reset(self, seed: int | None = None) -> None:
+        """Nothing to reset: the policy is deterministic."""
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
+        """The greedy action."""
+        return int(self.greedy.act(obs))
+
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        """The Q-values behind it."""
+        return np.asarray(self.greedy.q_values(obs))
 
 
 def make_baseline(name: str, env: AODEnv, seed: int | None = None) -> Policy:

@@ -362,7 +362,14 @@ def is_scene_dir(path: Path) -> bool:
     return (path / 'scene_camera.json').is_file()
 
 
-def _read_json(path: Path) -> Any:
+def read_json(path: Path) -> Any:
+    """Parse a JSON file of a dataset.
+
+    :param path: the file.
+    :return: the parsed value.
+    :raises SceneFileError: when it is missing or unreadable.
+    :raises SceneFormatError: when it is not valid JSON (with line and column).
+    """
     if not path.is_file():
         raise SceneFileError(path, 'file is missing', 'a BOP scene folder needs it')
     try:
@@ -396,7 +403,7 @@ def _floats(path: Path, image_id: int, entry: Mapping[str, Any], name: str, n: i
 
 
 def _parse_cameras(path: Path) -> dict[int, CameraPose]:
-    raw = _read_json(path)
+    raw = read_json(path)
     if not isinstance(raw, dict) or not raw:
         raise SceneFormatError(path, 'expected a non-empty object mapping image ids to cameras')
     cameras: dict[int, CameraPose] = {}
@@ -423,8 +430,8 @@ def _parse_cameras(path: Path) -> dict[int, CameraPose]:
 def _parse_annotations(
     gt_path: Path, info_path: Path, image_ids: Sequence[int]
 ) -> dict[int, tuple[Annotation, ...]]:
-    gt = _read_json(gt_path)
-    info = _read_json(info_path)
+    gt = read_json(gt_path)
+    info = read_json(info_path)
     for path, data in ((gt_path, gt), (info_path, info)):
         if not isinstance(data, dict):
             raise SceneFormatError(path, 'expected an object mapping image ids to lists')

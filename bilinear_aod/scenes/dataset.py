@@ -15,11 +15,10 @@ The synthetic generator writes both.
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
-import json
 from pathlib import Path
 from typing import Any
 
-from bilinear_aod.scenes.bop import Scene, is_scene_dir, iter_scene_dirs, load_scene
+from bilinear_aod.scenes.bop import Scene, is_scene_dir, iter_scene_dirs, load_scene, read_json
 from bilinear_aod.scenes.errors import SceneFileError, SceneFormatError
 
 __all__ = ['SPLITS', 'Dataset', 'find_split_dir', 'load_dataset']
@@ -133,7 +132,7 @@ class Dataset:
         if not path.is_file():
             n_seen = max(1, round(len(ids) * 0.75)) if len(ids) > 1 else len(ids)
             return {'seen': ids[:n_seen], 'unseen': ids[n_seen:]}
-        data = _read_json(path)
+        data = read_json(path)
         if not isinstance(data, Mapping) or not {'seen', 'unseen'} <= set(data):
             raise SceneFormatError(path, 'expected {"seen": [scene ids], "unseen": [scene ids]}')
         splits: dict[str, list[str]] = {}
@@ -155,7 +154,7 @@ class Dataset:
     def _read_targets(self, path: Path) -> dict[str, tuple[int, ...]] | None:
         if not path.is_file():
             return None
-        data = _read_json(path)
+        data = read_json(path)
         if not isinstance(data, Mapping):
             raise SceneFormatError(path, 'expected {"<scene id>": [object ids], ...}')
         targets: dict[str, tuple[int, ...]] = {}
@@ -172,15 +171,6 @@ class Dataset:
                 )
             targets[sid] = tuple(values)
         return targets
-
-
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text(encoding='utf-8'))
-    except json.JSONDecodeError as exc:
-        raise SceneFormatError(
-            path, f'malformed JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}'
-        ) from None
 
 
 def load_dataset(root: str | Path, **load_kwargs: Any) -> Dataset:
