@@ -16,7 +16,7 @@ Every departure a budget makes from the paper is a field of the budget, listed i
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -81,6 +81,10 @@ class Budget:
     """Network options (paper: the Fig. 3 trunk)."""
     dqn: dict[str, Any]
     """Overrides of :class:`DQNConfig` on top of the paper's values."""
+    gridworld_net: QNetConfig | None = None
+    """Network options of the Grid World runs (``None``: :attr:`net`)."""
+    gridworld_dqn: dict[str, Any] = field(default_factory=dict)
+    """Further DQN overrides of the Grid World runs, on top of :attr:`dqn`."""
     seeds: tuple[int, ...] = (0, 1, 2)
     """Seeds of ``reproduce`` (each seed: one training run per method)."""
     eval_scenes: int | None = None
@@ -108,8 +112,24 @@ class Budget:
         :param overrides: further overrides.
         :return: the settings.
         """
-        values = {**self.dqn, 'seed': seed, **overrides}
-        return DQNConfig.for_task(task_family(task), **values)
+        family = task_family(task)
+        extra = self.gridworld_dqn if family == 'gridworld' else {}
+        values = {**self.dqn, **extra, 'seed': seed, **overrides}
+        return DQNConfig.for_task(family, **values)
+
+    def net_config(self, task: str, kind: str) -> QNetConfig:
+        """The network options of a run.
+
+        :param task: task name.
+        :param kind: ``linear`` or ``bilinear``.
+        :return: the options.
+        """
+        base = (
+            self.gridworld_net
+            if task_family(task) == 'gridworld' and self.gridworld_net
+            else self.net
+        )
+        return QNetConfig.from_dict({**base.to_dict(), 'kind': kind})
 
     def train_config(self, task: str, **overrides: Any) -> TrainConfig:
         """The run settings of a run.
@@ -129,6 +149,7 @@ class Budget:
         """JSON-ready form."""
         d = asdict(self)
         d['net'] = self.net.to_dict()
+        d['gridworld_net'] = self.gridworld_net.to_dict() if self.gridworld_net else None
         return d
 
 
@@ -164,7 +185,7 @@ BUDGETS: dict[str, Budget] = {
         name='small',
         image_size=32,
         aod_episodes=1000,
-        gridworld_episodes={'gridworld10': 1500, 'gridworld20': 1500},
+        gridworld_episodes={'gridworld10': 400, 'gridworld20': 400},
         net=QNetConfig(),
         dqn={
             'batch_size': 32,
@@ -178,9 +199,12 @@ BUDGETS: dict[str, Budget] = {
         seeds=(0, 1, 2),
         eval_scenes=None,
         select_every=100,
+        gridworld_net=QNetConfig(channels=(8, 16, 16, 16, 16)),
+        gridworld_dqn={'target_update_episodes': 10, 'epsilon_decay_episodes': 250},
         notes='32 px images, 1,000 AOD episodes, batch 32, one update every 4 steps, target '
         'update every 25 episodes, double DQN with Huber loss, the best of 10 checkpoints by '
-        'seen-scene success',
+        'seen-scene success; Grid World: 400 episodes, narrow streams (8-16 channels), target '
+        'update every 10 episodes',
     ),
     'paper': Budget(
         name='paper',

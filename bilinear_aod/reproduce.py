@@ -132,7 +132,6 @@ def _train_and_evaluate(
 ) -> dict[str, Any]:
     from bilinear_aod.agents.checkpoint import load_policy
     from bilinear_aod.envs.baselines import QPolicy
-    from bilinear_aod.nets import QNetConfig
     from bilinear_aod.train import BEST_DIR, make_greedy_eval, train
 
     task = f'aod-{variant}'
@@ -140,7 +139,7 @@ def _train_and_evaluate(
     if result_file.is_file():
         return json.loads(result_file.read_text())
     t0 = time.perf_counter()
-    net = QNetConfig.from_dict({**budget.net.to_dict(), 'kind': policy})
+    net = budget.net_config(task, policy)
     select: dict[str, Any] = {}
     eval_cb = None
     if budget.select_every:
@@ -449,7 +448,6 @@ def reproduce_fig5(
     import matplotlib.pyplot as plt
     from tqdm import tqdm
 
-    from bilinear_aod.nets import QNetConfig
     from bilinear_aod.train import train
 
     out = Path(out)
@@ -470,7 +468,7 @@ def reproduce_fig5(
                 run_dir,
                 task=t,
                 dqn=budget.dqn_config(t, s),
-                net=QNetConfig.from_dict({**budget.net.to_dict(), 'kind': p}),
+                net=budget.net_config(t, p),
                 config=budget.train_config(t, progress=False, tensorboard=False),
                 resume=(run_dir / 'checkpoint.pt').exists(),
             )

@@ -101,7 +101,9 @@ def _run(args: argparse.Namespace) -> int:
     file_cfg = load_config_file(args.config) if args.config else {}
     image_size = args.image_size or file_cfg.get('image_size') or budget.image_size
     try:
-        net = QNetConfig.from_dict({**budget.net.to_dict(), **file_cfg.get('net', {})})
+        net = QNetConfig.from_dict(
+            {**budget.net_config(args.task, args.policy).to_dict(), **file_cfg.get('net', {})}
+        )
         net = replace(net, kind=args.policy)
         dqn = budget.dqn_config(args.task, args.seed, **file_cfg.get('dqn', {}))
         train_over: dict[str, Any] = dict(file_cfg.get('train', {}))
