@@ -4,6 +4,8 @@
 - :mod:`~bilinear_aod.agents.dqn` -- :class:`DQNConfig`, :class:`DQNAgent`,
   :class:`GreedyPolicy`;
 - :mod:`~bilinear_aod.agents.schedules` -- :class:`LinearSchedule`;
+- :mod:`~bilinear_aod.agents.inference` -- fast Q-values of trained networks
+  (:func:`make_q_function`: ONNX Runtime, eager PyTorch as the fallback);
 - :mod:`~bilinear_aod.agents.checkpoint` -- run folders, :func:`load_policy`, and the
   :class:`CheckpointError` hierarchy.
 """
@@ -29,6 +31,10 @@ from bilinear_aod.agents.dqn import (
     DQNConfig,
     GreedyPolicy,
 )
+from bilinear_aod.agents.inference import (
+    InferenceBackendError,
+    make_q_function,
+)
 from bilinear_aod.agents.replay import (
     PrioritizedReplayBuffer,
     ReplayBatch,
@@ -48,6 +54,7 @@ __all__ = [
     'DQNAgent',
     'DQNConfig',
     'GreedyPolicy',
+    'InferenceBackendError',
     'LinearSchedule',
     'PrioritizedReplayBuffer',
     'ReplayBatch',
@@ -57,6 +64,7 @@ __all__ = [
     'load_agent',
     'load_checkpoint',
     'load_policy',
+    'make_q_function',
     'make_replay',
     'read_run_config',
     'save_checkpoint',

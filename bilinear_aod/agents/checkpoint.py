@@ -31,6 +31,7 @@ import torch
 
 from bilinear_aod import __version__
 from bilinear_aod.agents.dqn import DQNAgent, DQNConfig, GreedyPolicy
+from bilinear_aod.agents.inference import Backend
 from bilinear_aod.errors import BilinearAodError
 from bilinear_aod.nets import QNetConfig, build_qnet
 
@@ -479,6 +480,7 @@ def load_policy(
     obs_shape: Sequence[int] | None = None,
     n_actions: int | None = None,
     device: str | torch.device = 'cpu',
+    backend: Backend = 'eager',
 ) -> GreedyPolicy:
     """The greedy policy of a checkpoint's online network, for evaluation and the nodes.
 
@@ -488,8 +490,15 @@ def load_policy(
     :param obs_shape: required ``(C, H, W)`` (``None``: any).
     :param n_actions: required action count (``None``: any).
     :param device: where the network runs.
+    :param backend: ``'eager'``: the network in PyTorch (Q-values exactly those of the saved
+        agent). ``'auto'``: ONNX Runtime on the CPU when installed and checked against eager
+        PyTorch (same actions, Q-values within 1e-4 relative, about 2x faster per decision
+        on a CPU), else eager; ``'onnxruntime'``: that or an error (see
+        :func:`bilinear_aod.agents.inference.make_q_function`). ONNX Runtime uses
+        ``torch.get_num_threads()`` threads.
     :return: a :class:`GreedyPolicy` (``act(obs) -> int``, ``q_values(obs) -> ndarray``).
     :raises CheckpointError: as :func:`load_agent`.
+    :raises InferenceBackendError: for ``backend='onnxruntime'`` where it cannot run.
     """
     loaded = load_checkpoint(
         run_or_file, task=task, kind=kind, obs_shape=obs_shape, n_actions=n_actions
@@ -503,4 +512,4 @@ def load_policy(
         raise CheckpointMismatchError(
             loaded.path, 'architecture', f'{cfg.net.kind} network of config', str(exc)[:300]
         ) from exc
-    return GreedyPolicy(net.eval(), device)
+    return GreedyPolicy(net.eval(), device, backend)

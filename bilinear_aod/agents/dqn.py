@@ -30,6 +30,7 @@ import torch
 from torch import nn
 import torch.nn.functional as F
 
+from bilinear_aod.agents.inference import Backend, QFunction, make_q_function
 from bilinear_aod.agents.replay import ReplayBuffer, make_replay
 from bilinear_aod.agents.schedules import LinearSchedule
 from bilinear_aod.nets import DuelingQNet, QNetConfig, build_qnet
@@ -186,17 +187,30 @@ class GreedyPolicy:
     """Acts greedily with a Q-network: ``act(obs) = argmax_a Q(obs, a)``, batch 1.
 
     Used by evaluation and the policy node; get one from
-    :func:`bilinear_aod.agents.checkpoint.load_policy` or :meth:`DQNAgent.greedy_policy`.
+    :func:`bilinear_aod.agents.checkpoint.load_policy` (``backend='auto'`` for the fast
+    path) or :meth:`DQNAgent.greedy_policy` (eager, sharing the learning network).
 
-    :param net: the Q-network (not copied; its train/eval mode is left as it is).
+    :param net: the Q-network (its train/eval mode is left as it is). With ``'eager'`` it is
+        shared, not copied; a fast backend copies its weights when the policy is made.
     :param device: where it runs.
+    :param backend: ``'eager'`` (plain PyTorch), ``'auto'`` or ``'onnxruntime'``; see
+        :func:`bilinear_aod.agents.inference.make_q_function`.
+    :raises InferenceBackendError: for ``backend='onnxruntime'`` where it cannot run.
     """
 
-    def __init__(self, net: DuelingQNet, device: str | torch.device = 'cpu') -> None:
+    def __init__(
+        self,
+        net: DuelingQNet,
+        device: str | torch.device = 'cpu',
+        backend: Backend = 'eager',
+    ) -> None:
         self.device = torch.device(device)
         self.net = net.to(self.device)
         self.obs_shape = net.obs_shape
         self.n_actions = net.n_actions
+        self.q_function: QFunction = make_q_function(self.net, backend, self.device)
+        self.backend: str = self.q_function.backend
+        """The backend in use (``'onnxruntime'`` or ``'eager'``)."""
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """Q-values of one observation.
@@ -205,9 +219,17 @@ class GreedyPolicy:
         :return: ``float32`` ``[n_actions]``.
         :raises ValueError: for an observation of the wrong shape or dtype.
         """
-        x = _obs_batch(obs, self.obs_shape, self.device)
-        with torch.inference_mode():
-            return self.net(x)[0].float().cpu().numpy()
+        if self.backend == 'eager':
+            x = _obs_batch(obs, self.obs_shape, self.device)
+            with torch.inference_mode():
+                return self.net(x)[0].float().cpu().numpy()
+        arr = np.asarray(obs)
+        if arr.shape != self.obs_shape or arr.dtype != np.uint8:
+            raise ValueError(
+                f'expected one uint8 observation of shape {self.obs_shape}, '
+                f'got {arr.dtype} {arr.shape}'
+            )
+        return self.q_function(arr[None])[0]
 
     def act(self, obs: np.ndarray) -> int:
         """The greedy action (lowest index among ties).
@@ -234,6 +256,10 @@ class DQNAgent:
     :param obs_shape: ``(C, H, W)`` of the environment's observations.
     :param n_actions: number of discrete actions.
     :param device: where the networks run.
+    :param channels_last: keep the networks' conv weights and the mini-batches in the
+        channels-last memory layout, which the CPU convolution kernels (oneDNN) run without
+        reordering (about 1.1-1.2x faster updates here, ``bench/``); ``False``: the default
+        contiguous layout. The numbers are the same up to float rounding.
     """
 
     def __init__(
@@ -243,6 +269,8 @@ class DQNAgent:
         obs_shape: Sequence[int],
         n_actions: int,
         device: str | torch.device = 'cpu',
+        *,
+        channels_last: bool = True,
     ) -> None:
         self.config = config
         self.net_config = net_config
@@ -254,7 +282,9 @@ class DQNAgent:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(_seed_of(net_seed))
             online = build_qnet(net_config, self.obs_shape, self.n_actions)
-        self.online: DuelingQNet = online.to(self.device)
+        self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
+        """Memory layout of the conv weights and of the mini-batches."""
+        self.online: DuelingQNet = online.to(self.device, memory_format=self.memory_format)
         self.target: DuelingQNet = copy.deepcopy(self.online).requires_grad_(False)
         self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.lr)
         self.rng = np.random.default_rng(act_seed)
@@ -331,7 +361,7 @@ class DQNAgent:
 
         :return: the policy; it sees later updates.
         """
-        return GreedyPolicy(self.online, self.device)
+        return GreedyPolicy(self.online, self.device, backend='eager')
 
     def observe(
         self,
@@ -390,8 +420,8 @@ class DQNAgent:
         cfg = self.config
         beta = self.beta
         batch = self.replay.sample(cfg.batch_size, beta)
-        obs = self._as_tensor(batch.obs)
-        next_obs = self._as_tensor(batch.next_obs)
+        obs = self._as_tensor(batch.obs).contiguous(memory_format=self.memory_format)
+        next_obs = self._as_tensor(batch.next_obs).contiguous(memory_format=self.memory_format)
         actions = self._as_tensor(batch.actions)
         rewards = self._as_tensor(batch.rewards)
         dones = self._as_tensor(batch.dones)

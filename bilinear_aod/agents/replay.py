@@ -11,11 +11,12 @@ transition's ``obs``: such frames are stored once and shared (reference-counted)
 of ``N`` transitions from episodes of length ``T`` holds about ``N (1 + 1/T)`` frames instead
 of ``2 N``. Sharing is decided by content, so it is never wrong.
 
-Prioritized replay keeps ``p_i = (|delta_i| + eps) ** alpha`` in a float64 sum tree (float32
-drifts until empty slots get sampled), samples by stratified prefix sums (one uniform draw in
-each of ``batch_size`` equal slices of the total), gives new transitions the largest priority
-seen so far, and returns importance weights ``w_i = (N P(i)) ** -beta / max_j w_j`` with the
-maximum over the whole buffer, which reduces to ``(p_i / p_min) ** -beta``. The caller anneals
+Prioritized replay keeps ``p_i = (|delta_i| + eps) ** alpha`` in float64 prefix sums
+(:class:`SumTree`; float32 drifts until empty slots get sampled), samples by stratified prefix
+sums (one uniform draw in each of ``batch_size`` equal slices of the total), gives new
+transitions the largest priority seen so far, and returns importance weights
+``w_i = (N P(i)) ** -beta / max_j w_j`` with the maximum over the whole buffer, which reduces
+to ``(p_i / p_min) ** -beta`` (``p_min`` kept per block, not searched for). The caller anneals
 ``beta``; sampling never changes ``beta`` or anything stored.
 """
 
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 import json
+import math
 import os
 from typing import NamedTuple
 import warnings
@@ -30,6 +32,8 @@ import warnings
 import numpy as np
 
 __all__ = [
+    'DEFAULT_BLOCK',
+    'FLAT_CAPACITY',
     'PrioritizedReplayBuffer',
     'ReplayBatch',
     'ReplayBuffer',
@@ -283,33 +287,82 @@ class ReplayBuffer:
         self.rng.bit_generator.state = json.loads(str(state['rng']))
 
 
+FLAT_CAPACITY = 1 << 15
+"""Largest capacity a :class:`SumTree` keeps as one block (a prefix sum per :meth:`find`)."""
+
+DEFAULT_BLOCK = 128
+"""Leaves per block of a larger :class:`SumTree`."""
+
+
 class SumTree:
-    """A binary sum tree over ``capacity`` non-negative float64 leaves, vectorised.
+    """Sums (and the smallest positive value) of ``capacity`` non-negative float64 leaves.
 
-    The leaf count is rounded up to a power of two internally; the padding leaves stay 0 and
-    are never returned by :meth:`find`. Parents are recomputed from their children (not
-    adjusted by differences), so the root stays the sum of the leaves up to rounding.
+    The name is historical: the structure is a two-level prefix sum, because with a batch of
+    64 the cost is the number of numpy calls, not the arithmetic, and a binary tree needs a
+    handful of calls per level (about 20 levels for a million leaves).
 
-    :param capacity: number of leaves used (any positive integer).
+    - Up to :data:`FLAT_CAPACITY` leaves (the paper's 10,000), :meth:`find` searches one
+      ``np.cumsum`` of the used leaves: a few calls, and :meth:`update` only writes leaves.
+    - Above it, leaves form blocks of ``block_size``. Each block keeps its sum, its smallest
+      positive leaf and its normalised inclusive prefix sums offset by the block number
+      (``r + cumsum(row) / sum(row)``), which increase over the whole array; :meth:`find`
+      picks blocks by a prefix sum of the block sums, then leaves by one ``np.searchsorted``
+      over all blocks at once. :meth:`update` recomputes the blocks it touches from their
+      leaves, never by adding differences, so nothing drifts.
+
+    :meth:`find` never returns a leaf of value 0 (an empty slot). Within a block the position
+    is resolved to about ``2**-52 * n_blocks`` of the block's sum.
+
+    :param capacity: number of leaves (any positive integer).
+    :param block_size: leaves per block (a power of two); ``None``: one block up to
+        :data:`FLAT_CAPACITY` leaves, else :data:`DEFAULT_BLOCK`.
+    :raises ValueError: for a non-positive capacity or a block size that is not a power of two.
     """
 
-    def __init__(self, capacity: int) -> None:
+    def __init__(self, capacity: int, block_size: int | None = None) -> None:
         if capacity < 1:
             raise ValueError(f'sum tree capacity must be positive, got {capacity}')
         self.capacity = int(capacity)
-        self._depth = max(1, (self.capacity - 1).bit_length())
-        self._base = 1 << self._depth  # leaf i lives at tree[_base + i]; root at tree[1]
-        self._tree = np.zeros(2 * self._base, dtype=np.float64)
+        if block_size is None:
+            block_size = self.capacity if self.capacity <= FLAT_CAPACITY else DEFAULT_BLOCK
+        elif block_size < 1 or block_size & (block_size - 1):
+            raise ValueError(f'block_size must be a power of two, got {block_size}')
+        self._flat = block_size >= self.capacity
+        self._block = self.capacity if self._flat else int(block_size)
+        self._shift = self._block.bit_length() - 1
+        self._n_blocks = -(-self.capacity // self._block)
+        size = self._n_blocks * self._block
+        self._leaves = np.zeros(size, dtype=np.float64)
+        # the leaves with 0 read as +inf, for the smallest positive leaf
+        self._positive = np.full(size, np.inf, dtype=np.float64)
+        self._used = 0  # 1 + the highest leaf ever written
+        if not self._flat:
+            n = self._n_blocks
+            self._sums = np.zeros(n, dtype=np.float64)
+            self._mins = np.full(n, np.inf, dtype=np.float64)
+            # _cum[0] = 0, _cum[r + 1] = sum of blocks 0..r
+            self._cum = np.zeros(n + 1, dtype=np.float64)
+            # block r holds r + its normalised inclusive prefix sums: r everywhere while empty
+            self._keys = np.repeat(np.arange(n, dtype=np.float64), self._block)
 
     @property
     def total(self) -> float:
         """Sum of all leaves."""
-        return float(self._tree[1])
+        if self._flat:
+            return float(self._leaves[: self._used].sum())
+        return float(self._sums.sum())
+
+    @property
+    def min_positive(self) -> float:
+        """The smallest positive leaf (``inf`` when every leaf is 0)."""
+        if self._flat:
+            return float(self._positive[: self._used].min()) if self._used else math.inf
+        return float(self._mins.min())
 
     @property
     def leaves(self) -> np.ndarray:
         """Read-only view of the ``capacity`` leaves."""
-        view = self._tree[self._base : self._base + self.capacity]
+        view = self._leaves[: self.capacity]
         view.flags.writeable = False
         return view
 
@@ -319,10 +372,10 @@ class SumTree:
         :param indices: leaf indices.
         :return: float64 values.
         """
-        return self._tree[self._base + np.asarray(indices, dtype=np.int64)]
+        return self._leaves[np.asarray(indices, dtype=np.int64)]
 
     def update(self, indices: np.ndarray, values: np.ndarray) -> None:
-        """Set leaves and refresh their ancestors; for repeated indices the last value wins.
+        """Set leaves; for repeated indices the last value wins.
 
         :param indices: leaf indices in ``[0, capacity)``.
         :param values: non-negative finite values, one per index.
@@ -334,17 +387,40 @@ class SumTree:
             raise ValueError(f'{idx.size} indices but {val.size} values')
         if idx.size == 0:
             return
-        if idx.min() < 0 or idx.max() >= self.capacity:
+        lo, hi = int(idx.min()), int(idx.max())
+        if lo < 0 or hi >= self.capacity:
             raise ValueError(f'leaf indices must be in [0, {self.capacity})')
-        if not np.all(np.isfinite(val)) or val.min() < 0:
+        if not (np.isfinite(val).all() and val.min() >= 0):
             raise ValueError('sum tree values must be finite and non-negative')
-        # keep the last occurrence of each index: fancy assignment leaves the order unspecified
-        rev_unique, rev_first = np.unique(idx[::-1], return_index=True)
-        self._tree[self._base + rev_unique] = val[::-1][rev_first]
-        nodes = np.unique((self._base + rev_unique) >> 1)
-        while nodes.size:
-            self._tree[nodes] = self._tree[2 * nodes] + self._tree[2 * nodes + 1]
-            nodes = np.unique(nodes[nodes > 1] >> 1)
+        self._write(idx, val, hi)
+
+    def _write(self, idx: np.ndarray, val: np.ndarray, hi: int) -> None:
+        """:meth:`update` without the checks (``hi`` is ``idx.max()``)."""
+        leaves = self._leaves
+        leaves[idx] = val
+        # numpy does not promise which of repeated indices is written last: check, and redo
+        # the rare conflicting case with the last occurrence of each index only
+        if not (leaves[idx] == val).all():
+            order = np.argsort(idx, kind='stable')
+            ordered = idx[order]
+            last = order[np.append(ordered[1:] != ordered[:-1], True)]
+            idx, val = idx[last], val[last]
+            leaves[idx] = val
+        self._positive[idx] = np.where(val > 0, val, np.inf)
+        self._used = max(self._used, hi + 1)
+        if self._flat:
+            return
+        blocks = idx >> self._shift  # repeats recompute the same block: harmless
+        width = self._block
+        cum = np.cumsum(leaves.reshape(-1, width)[blocks], axis=1)  # [k, block]
+        sums = cum[:, -1].copy()
+        self._sums[blocks] = sums
+        self._mins[blocks] = np.minimum.reduce(self._positive.reshape(-1, width)[blocks], axis=1)
+        # an empty block divides by 1: its keys stay r, below the next block's
+        sums[sums == 0] = 1.0
+        cum /= sums[:, None]
+        cum += blocks[:, None]
+        self._keys.reshape(-1, width)[blocks] = cum
 
     def find(self, prefix: np.ndarray) -> np.ndarray:
         """Leaves whose cumulative-sum interval contains each prefix value.
@@ -352,16 +428,21 @@ class SumTree:
         :param prefix: values in ``[0, total)``; larger values are clamped.
         :return: ``int64`` leaf indices, each with a positive value (needs ``total > 0``).
         """
-        u = np.minimum(np.asarray(prefix, dtype=np.float64), np.nextafter(self.total, 0.0))
-        node = np.ones(u.shape, dtype=np.int64)
-        for _ in range(self._depth):
-            left = 2 * node
-            left_sum = self._tree[left]
-            # never step into an empty right subtree: guards against rounding in the sums
-            go_right = (u >= left_sum) & (self._tree[left + 1] > 0)
-            u = np.where(go_right, u - left_sum, u)
-            node = left + go_right
-        return node - self._base
+        u = np.asarray(prefix, dtype=np.float64)
+        if self._flat:
+            cum = np.cumsum(self._leaves[: self._used])
+            u = np.minimum(u, np.nextafter(cum[-1], 0.0))
+            # 'right': the first leaf whose prefix sum exceeds u; a 0 leaf never does
+            return np.searchsorted(cum, u, side='right')
+        cum = self._cum
+        np.cumsum(self._sums, out=cum[1:])
+        u = np.minimum(u, np.nextafter(cum[-1], 0.0))
+        blocks = np.searchsorted(cum[1:], u, side='right')  # cum[blocks] <= u, exactly
+        sums = self._sums[blocks]  # > 0: 'right' passes over empty blocks
+        key = blocks + (u - cum[blocks]) / sums
+        # strictly below r + 1, the last key of block r: the leaf is inside the block
+        key = np.minimum(key, np.nextafter(blocks + 1.0, 0.0))
+        return np.searchsorted(self._keys, key, side='right')
 
 
 class PrioritizedReplayBuffer(ReplayBuffer):
@@ -395,7 +476,7 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         """Largest priority ``(|delta| + eps) ** alpha`` set so far (1 before any update)."""
 
     def _on_add(self, slot: int) -> None:
-        self.tree.update(np.array([slot]), np.array([self.max_priority]))
+        self.tree._write(np.array([slot]), np.array([self.max_priority]), slot)
 
     def priorities(self) -> np.ndarray:
         """Current priorities of the stored transitions, by slot.
@@ -417,8 +498,8 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         prefix = (np.arange(batch_size) + self.rng.random(batch_size)) * (total / batch_size)
         indices = self.tree.find(prefix)
         p = self.tree.get(indices)
-        p_min = float(self.tree.leaves[: self._size].min())
-        weights = (p / p_min) ** (-beta)
+        # every stored priority is positive (eps > 0) and unused slots are 0
+        weights = (p / self.tree.min_positive) ** (-beta)
         return self._gather(indices, weights)
 
     def update_priorities(self, indices: np.ndarray, td_errors: np.ndarray) -> None:
@@ -430,14 +511,18 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         """
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
         delta = np.asarray(td_errors, dtype=np.float64).reshape(-1)
-        if idx.size and (idx.min() < 0 or idx.max() >= self._size):
+        if idx.shape != delta.shape:
+            raise ValueError(f'{idx.size} indices but {delta.size} TD errors')
+        if not idx.size:
+            return
+        hi = int(idx.max())
+        if idx.min() < 0 or hi >= self._size:
             raise ValueError(f'replay indices must be in [0, {self._size})')
-        if not np.all(np.isfinite(delta)):
+        if not np.isfinite(delta).all():
             raise ValueError('TD errors must be finite (is the loss diverging?)')
         priorities = (np.abs(delta) + self.eps) ** self.alpha
-        self.tree.update(idx, priorities)
-        if priorities.size:
-            self.max_priority = max(self.max_priority, float(priorities.max()))
+        self.tree._write(idx, priorities, hi)
+        self.max_priority = max(self.max_priority, float(priorities.max()))
 
     def state_dict(self) -> dict[str, np.ndarray]:
         """Contents, priorities and sampling state as plain arrays.

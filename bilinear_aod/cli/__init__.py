@@ -24,6 +24,7 @@ _VERB_MODULES: tuple[str, ...] = (
     'reproduce',
     'bag',
     'node',
+    'bench',
 )
 
 

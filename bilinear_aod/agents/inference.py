@@ -1,0 +1,250 @@
+"""Fast batch-1 Q-values for a trained network: ONNX Runtime, with plain PyTorch as the fallback.
+
+A greedy policy computes ``Q(s, .)`` for one observation per decision. On a CPU, eager
+PyTorch spends a good part of that in per-operator dispatch and in its batch-1 max pooling;
+ONNX Runtime runs the same graph (exported once, weights frozen) with prepacked convolution
+kernels, about twice as fast on the development machine (``bench/``, row "decision
+latency"). :func:`make_q_function` picks the backend:
+
+- ``'auto'`` (``load_policy(run, backend='auto')``, for deployed policies): ONNX Runtime
+  when the package is installed and the network runs on the CPU, checked against eager
+  PyTorch on probe observations; eager PyTorch when the package is missing, and also if
+  export, loading or the check fails (then with a warning saying why);
+- ``'onnxruntime'``: ONNX Runtime or an :class:`InferenceBackendError`;
+- ``'eager'``: the network itself under ``torch.inference_mode``.
+
+Every backend maps ``uint8`` ``[B, C, H, W]`` observations to ``float32`` ``[B, n_actions]``
+Q-values. An ONNX Runtime function holds a copy of the weights taken when it was built: use it
+for a trained, fixed network, never for one that is still learning.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from importlib.util import find_spec
+import io
+from typing import Literal, Protocol, get_args
+import warnings
+
+import numpy as np
+import torch
+
+from bilinear_aod.errors import BilinearAodError
+from bilinear_aod.nets import DuelingQNet
+
+__all__ = [
+    'Backend',
+    'EagerQFunction',
+    'InferenceBackendError',
+    'OnnxQFunction',
+    'QFunction',
+    'make_q_function',
+    'probe_observations',
+]
+
+Backend = Literal['auto', 'onnxruntime', 'eager']
+"""Where Q-values are computed (see the module docstring)."""
+
+CHECK_RTOL = 1e-4
+"""Relative tolerance of the Q-values of a fast backend against eager PyTorch."""
+CHECK_ATOL = 1e-5
+"""Absolute tolerance of the same check (Q-values of order 1)."""
+
+
+class InferenceBackendError(BilinearAodError):
+    """A requested inference backend cannot run this network here.
+
+    :param backend: the backend.
+    :param reason: what went wrong.
+    """
+
+    def __init__(self, backend: str, reason: str) -> None:
+        self.backend = backend
+        self.reason = reason
+        super().__init__(
+            f'inference backend {backend!r} is unavailable: {reason}; install it '
+            "(pip install onnxruntime) or use backend='eager'"
+        )
+
+
+class QFunction(Protocol):
+    """Q-values of a batch of observations."""
+
+    backend: str
+    """The backend that computes them (``'onnxruntime'`` or ``'eager'``)."""
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Q-values.
+
+        :param obs: ``uint8`` ``[B, C, H, W]``.
+        :return: ``float32`` ``[B, n_actions]``.
+        """
+        ...
+
+
+class EagerQFunction:
+    """The network itself: shares its weights (sees later updates).
+
+    :param net: the Q-network (its train/eval mode is left as it is).
+    :param device: where it runs.
+    """
+
+    backend = 'eager'
+
+    def __init__(self, net: DuelingQNet, device: str | torch.device = 'cpu') -> None:
+        self.device = torch.device(device)
+        self.net = net
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Q-values.
+
+        :param obs: ``uint8`` ``[B, C, H, W]``.
+        :return: ``float32`` ``[B, n_actions]``.
+        """
+        x = torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
+        with torch.inference_mode():
+            return self.net(x).float().cpu().numpy()
+
+
+class OnnxQFunction:
+    """The network exported to ONNX and run by ONNX Runtime on the CPU (weights copied).
+
+    :param net: the Q-network; exported in eval mode (it has no dropout or batch norm).
+    :param threads: intra-op threads of the session; ``None``: ``torch.get_num_threads()``, so
+        that a node limited to one torch thread stays on one.
+    :raises InferenceBackendError: if ``onnxruntime`` is missing or export or loading fails.
+    """
+
+    backend = 'onnxruntime'
+
+    def __init__(self, net: DuelingQNet, threads: int | None = None) -> None:
+        try:
+            import onnxruntime as ort
+        except ImportError as exc:
+            raise InferenceBackendError(
+                self.backend, f'cannot import onnxruntime ({exc})'
+            ) from exc
+        self.threads = int(threads) if threads is not None else torch.get_num_threads()
+        if self.threads < 1:
+            raise ValueError(f'threads must be positive, got {self.threads}')
+        model = _export_onnx(net)
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = self.threads
+        options.inter_op_num_threads = 1
+        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        # worker threads sleep between decisions instead of spinning: an idle graph stays idle
+        options.add_session_config_entry('session.intra_op.allow_spinning', '0')
+        options.log_severity_level = 3
+        try:
+            self._session = ort.InferenceSession(
+                model, options, providers=['CPUExecutionProvider']
+            )
+        except Exception as exc:  # onnxruntime raises its own types, all mean "cannot load"
+            raise InferenceBackendError(self.backend, f'{type(exc).__name__}: {exc}') from exc
+        self._input = self._session.get_inputs()[0].name
+        self.obs_shape = net.obs_shape
+        self.n_actions = net.n_actions
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Q-values.
+
+        :param obs: ``uint8`` ``[B, C, H, W]``.
+        :return: ``float32`` ``[B, n_actions]``.
+        """
+        (q,) = self._session.run(None, {self._input: np.ascontiguousarray(obs)})
+        return q
+
+
+def _export_onnx(net: DuelingQNet) -> bytes:
+    """The network as ONNX bytes, batch dimension dynamic, ``uint8`` input."""
+    probe = torch.zeros(1, *net.obs_shape, dtype=torch.uint8)
+    buffer = io.BytesIO()
+    was_training = net.training
+    net.eval()
+    try:
+        with warnings.catch_warnings(), torch.no_grad():
+            # the TorchScript exporter warns that it is deprecated and that shape checks are
+            # traced as constants; the result is checked numerically against eager instead
+            warnings.simplefilter('ignore')
+            torch.onnx.export(
+                net,
+                (probe,),
+                buffer,
+                dynamo=False,
+                input_names=['obs'],
+                output_names=['q'],
+                dynamic_axes={'obs': {0: 'batch'}, 'q': {0: 'batch'}},
+                opset_version=17,
+            )
+    except Exception as exc:  # the exporter raises many types; all mean "no ONNX model"
+        raise InferenceBackendError('onnxruntime', f'export failed: {exc!r}'[:500]) from exc
+    finally:
+        net.train(was_training)
+    return buffer.getvalue()
+
+
+def probe_observations(obs_shape: tuple[int, ...], n: int = 8, seed: int = 0) -> np.ndarray:
+    """Observations a fast backend is checked on: seeded noise, black and white images.
+
+    :param obs_shape: ``(C, H, W)``.
+    :param n: how many (at least 2).
+    :param seed: seed of the noise.
+    :return: ``uint8`` ``[n, C, H, W]``.
+    """
+    obs = np.random.default_rng(seed).integers(0, 256, (n, *obs_shape), dtype=np.uint8)
+    obs[0] = 0
+    obs[1] = 255
+    return obs
+
+
+def _agrees(fast: Callable[[np.ndarray], np.ndarray], eager: EagerQFunction) -> str:
+    """Empty if ``fast`` matches ``eager`` on the probes (batch 1 and batched), else why not."""
+    obs = probe_observations(eager.net.obs_shape)
+    want = eager(obs)
+    got = np.concatenate([fast(obs[i : i + 1]) for i in range(len(obs))] + [fast(obs)])
+    want = np.concatenate([want, want])
+    if got.shape != want.shape or got.dtype != np.float32:
+        return f'Q-values of shape {got.shape} {got.dtype}, expected {want.shape} float32'
+    if not np.allclose(got, want, rtol=CHECK_RTOL, atol=CHECK_ATOL):
+        return f'Q-values differ from eager PyTorch by up to {np.abs(got - want).max():.3g}'
+    return ''
+
+
+def make_q_function(
+    net: DuelingQNet,
+    backend: Backend = 'auto',
+    device: str | torch.device = 'cpu',
+    threads: int | None = None,
+) -> QFunction:
+    """The fastest working Q-value function for a trained network.
+
+    :param net: the Q-network, trained (a fast backend copies its weights now).
+    :param backend: ``'auto'``, ``'onnxruntime'`` or ``'eager'`` (see the module docstring).
+    :param device: where eager PyTorch runs; ONNX Runtime is used on the CPU only.
+    :param threads: threads of a fast backend (``None``: ``torch.get_num_threads()``).
+    :return: a :class:`QFunction`.
+    :raises ValueError: for an unknown backend.
+    :raises InferenceBackendError: for ``'onnxruntime'`` when it is missing, fails, runs on
+        another device or disagrees with eager PyTorch.
+    """
+    if backend not in get_args(Backend):
+        raise ValueError(f"backend must be 'auto', 'onnxruntime' or 'eager', got {backend!r}")
+    eager = EagerQFunction(net, device)
+    if backend == 'eager' or (backend == 'auto' and find_spec('onnxruntime') is None):
+        return eager  # without the optional package there is nothing to warn about
+    try:
+        if eager.device.type != 'cpu':
+            raise InferenceBackendError(
+                'onnxruntime', f'the network runs on {eager.device}, ONNX Runtime on the CPU'
+            )
+        fast = OnnxQFunction(net, threads)
+        problem = _agrees(fast, eager)
+        if problem:
+            raise InferenceBackendError('onnxruntime', problem)
+    except InferenceBackendError as exc:
+        if backend == 'onnxruntime':
+            raise
+        warnings.warn(f'{exc.reason}: using eager PyTorch', stacklevel=2)
+        return eager
+    return fast

@@ -1,0 +1,122 @@
+"""The ONNX Runtime inference path: same actions and Q-values as eager PyTorch, safe fallback."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from bilinear_aod.agents import (
+    DQNAgent,
+    DQNConfig,
+    GreedyPolicy,
+    InferenceBackendError,
+    inference,
+    load_policy,
+    make_q_function,
+    save_checkpoint,
+)
+from bilinear_aod.agents.inference import EagerQFunction, probe_observations
+from bilinear_aod.nets import QNetConfig, make_qnet
+
+pytest.importorskip('onnxruntime')
+
+SHAPE = (3, 16, 16)
+SMALL = {'channels': (4, 4, 6, 6, 6)}
+
+
+def _net(kind: str = 'bilinear', shape: tuple[int, int, int] = SHAPE, **options):
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(3)
+        return make_qnet(kind, shape, 16, **{**SMALL, **options}).eval()
+
+
+def _test_set(shape: tuple[int, int, int] = SHAPE) -> np.ndarray:
+    return probe_observations(shape, n=64, seed=11)
+
+
+@pytest.mark.parametrize(
+    ('kind', 'options'),
+    [('bilinear', {}), ('linear', {}), ('bilinear', {'shared_streams': True, 'head_hidden': 8})],
+)
+def test_onnxruntime_gives_the_actions_and_q_values_of_eager(kind, options):
+    net = _net(kind, **options)
+    fast = make_q_function(net, 'onnxruntime')
+    assert fast.backend == 'onnxruntime'
+    obs = _test_set()
+    want = EagerQFunction(net)(obs)
+    got = np.concatenate([fast(obs[i : i + 1]) for i in range(len(obs))])
+    assert got.dtype == np.float32 and got.shape == (64, 16)
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+    np.testing.assert_array_equal(got.argmax(1), want.argmax(1))
+    np.testing.assert_allclose(fast(obs), want, rtol=1e-4, atol=1e-5)  # batched too
+
+
+def test_the_paper_network_agrees_at_64_px():
+    net = _net('bilinear', (3, 64, 64), channels=(16, 32, 64, 64, 64))
+    obs = _test_set((3, 64, 64))[:16]
+    fast, eager = GreedyPolicy(net, backend='onnxruntime'), GreedyPolicy(net)
+    assert [fast.act(o) for o in obs] == [eager.act(o) for o in obs]
+
+
+def test_load_policy_auto_acts_as_the_saved_agent(tmp_path):
+    agent = DQNAgent(
+        DQNConfig(seed=4, buffer_size=64), QNetConfig(kind='bilinear', **SMALL), SHAPE, 16
+    )
+    save_checkpoint(tmp_path, agent, task='fake-task')
+    fast = load_policy(tmp_path, backend='auto')
+    plain = load_policy(tmp_path)
+    assert (fast.backend, plain.backend) == ('onnxruntime', 'eager')
+    for obs in _test_set()[:24]:
+        assert fast.act(obs) == plain.act(obs) == agent.act(obs, epsilon=0.0)
+        np.testing.assert_allclose(fast.q_values(obs), agent.q_values(obs), rtol=1e-4, atol=1e-5)
+
+
+def test_a_fast_policy_keeps_the_weights_it_was_built_with():
+    net = _net()
+    fast = GreedyPolicy(net, backend='onnxruntime')
+    obs = _test_set()[0]
+    before = fast.q_values(obs)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.5)
+    np.testing.assert_array_equal(fast.q_values(obs), before)
+    assert not np.allclose(GreedyPolicy(net).q_values(obs), before)
+
+
+def test_the_fast_path_refuses_bad_observations_as_the_eager_one():
+    policy = GreedyPolicy(_net(), backend='onnxruntime')
+    with pytest.raises(ValueError, match='uint8'):
+        policy.q_values(np.zeros(SHAPE, np.float32))
+    with pytest.raises(ValueError, match='shape'):
+        policy.q_values(np.zeros((3, 8, 8), np.uint8))
+
+
+def test_auto_falls_back_to_eager_with_a_warning_when_export_fails(monkeypatch):
+    def broken(*args, **kwargs):
+        raise RuntimeError('no exporter here')
+
+    monkeypatch.setattr(torch.onnx, 'export', broken)
+    net = _net()
+    with pytest.warns(UserWarning, match='export failed.*using eager PyTorch'):
+        q = make_q_function(net, 'auto')
+    assert q.backend == 'eager'
+    with pytest.raises(InferenceBackendError, match='onnxruntime'):
+        make_q_function(net, 'onnxruntime')
+
+
+def test_auto_falls_back_when_the_fast_backend_disagrees(monkeypatch):
+    monkeypatch.setattr(inference, 'CHECK_ATOL', -1.0)  # nothing can agree
+    with pytest.warns(UserWarning, match='differ from eager'):
+        assert make_q_function(_net(), 'auto').backend == 'eager'
+
+
+def test_auto_is_eager_without_onnxruntime_and_says_nothing(monkeypatch, recwarn):
+    monkeypatch.setattr(inference, 'find_spec', lambda name: None)
+    assert make_q_function(_net(), 'auto').backend == 'eager'
+    assert not [w for w in recwarn if issubclass(w.category, UserWarning)]
+
+
+def test_unknown_backends_are_refused():
+    with pytest.raises(ValueError, match='backend'):
+        make_q_function(_net(), 'tensorrt')  # type: ignore[arg-type]
