@@ -29,6 +29,7 @@ from bilinear_aod.errors import BilinearAodError
 from bilinear_aod.experiments import task_variant
 from bilinear_aod.nets import QNetConfig
 from bilinear_aod.task import TaskConfig
+from bilinear_aod.train import BEST_DIR
 
 __all__ = [
     'OfflineConfig',
@@ -62,6 +63,12 @@ class OfflineConfig:
     """Only episodes of these behaviour policies; ``None``: every trainable episode."""
     progress: bool = True
     """Show a progress bar."""
+    keep_best: str | None = None
+    """A metric of the evaluation callback (e.g. ``sr_seen``): whenever it beats its best
+    value so far, the agent is also saved to ``<run folder>/best/`` (a run folder of its own,
+    with the update count and value in its config's ``extra.best``), as online training does.
+    ``None``: no best copy. Select on the seen (training) scenes, never on the unseen scenes a
+    result is reported on."""
 
     def __post_init__(self) -> None:
         for name in ('updates', 'target_sync_updates', 'log_every', 'image_size'):
@@ -80,6 +87,8 @@ class OfflineResult:
     episodes_by_policy: dict[str, int]
     """Trainable episodes loaded per behaviour policy."""
     history: list[dict[str, float]]
+    best: dict[str, float] | None = None
+    """The update count and metric value of the copy in ``best/`` (``keep_best``)."""
 
 
 def bag_observation_fn(
@@ -196,6 +205,7 @@ def train_offline(
             'episodes_by_policy': by_policy,
         }
     }
+    best: dict[str, float] | None = None
     with (run_dir / OFFLINE_CSV).open('w', newline='') as fh:
         writer: csv.DictWriter | None = None
         for u in tqdm(range(1, cfg.updates + 1), desc=f'offline {task}', disable=not cfg.progress):
@@ -212,7 +222,14 @@ def train_offline(
                     and eval_every
                     and (u % eval_every == 0 or u == cfg.updates)
                 ):
-                    row.update(eval_callback(agent, u) or {})
+                    metrics = dict(eval_callback(agent, u) or {})
+                    row.update(metrics)
+                    value = metrics.get(cfg.keep_best) if cfg.keep_best else None
+                    if value is not None and (best is None or value > best[cfg.keep_best]):
+                        best = {'updates': float(u), cfg.keep_best: float(value)}
+                        save_checkpoint(
+                            run_dir / BEST_DIR, agent, task=task, extra={**extra, 'best': best}
+                        )
                 if writer is None:
                     writer = csv.DictWriter(fh, fieldnames=list(row), extrasaction='ignore')
                     writer.writeheader()
@@ -220,7 +237,7 @@ def train_offline(
                 fh.flush()
                 history.append(row)
     save_checkpoint(run_dir, agent, task=task, extra=extra)
-    return OfflineResult(run_dir, agent, len(transitions), by_policy, history)
+    return OfflineResult(run_dir, agent, len(transitions), by_policy, history, best)
 
 
 def _episodes_by_policy(

@@ -20,6 +20,8 @@ _VERB_MODULES: tuple[str, ...] = (
     'scenes',
     'train',
     'train-offline',
+    'collect',
+    'replay',
     'evaluate',
     'reproduce',
     'bag',

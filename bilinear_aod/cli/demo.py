@@ -12,13 +12,9 @@ stopped on completion, on Ctrl-C and on SIGTERM.
 from __future__ import annotations
 
 import argparse
-from datetime import datetime
-import json
-import os
 from pathlib import Path
 import signal
 import sys
-import time
 from typing import Any
 
 from bilinear_aod.cli import CliError
@@ -129,7 +125,7 @@ def run_demo(
     :raises KeyboardInterrupt: on Ctrl-C (every process stopped first).
     """
     from bilinear_aod.episodes import check_bag, episode_stats, iter_episodes
-    from bilinear_aod.graph.launch import GraphLauncher, free_domain
+    from bilinear_aod.graph.replay import GraphRunError, new_bag_path, run_graph
     from bilinear_aod.nodes.errors import MissingCheckpointError
     from bilinear_aod.nodes.policy import SHIPPED_CHECKPOINT
 
@@ -137,57 +133,28 @@ def run_demo(
     if behaviour == 'checkpoint' and not (ckpt / 'checkpoint.pt').is_file() and not ckpt.is_file():
         raise CliError(str(MissingCheckpointError(ckpt)))
     root = ensure_dataset(data or default_data_dir(), quiet=quiet)
-    env_domain = os.environ.get('ROS_DOMAIN_ID', '').strip()
-    domain = int(env_domain) if env_domain else free_domain()
-    stamp = datetime.now().strftime('%Y%m%d-%H%M%S')
-    bag = bags / f'demo-{stamp}'
-    n = 1
-    while bag.exists() or bag.with_name(bag.name + '-logs').exists():
-        n += 1
-        bag = bags / f'demo-{stamp}-{n}'
-    logs = bag.with_name(bag.name + '-logs')
-    summary_file = logs / 'policy_summary.json'
-    common = {'data': str(root.resolve())}
-    policy = {
-        **common,
+    bag = new_bag_path(bags, 'demo')
+    policy: dict[str, Any] = {
         'behaviour': behaviour,
         'split': split,
         'schedule': 'all_starts',
         'episodes': episodes,
-        'exit_when_done': True,
-        'journal': str((logs / 'policy_journal.json').resolve()),
-        'summary_file': str(summary_file.resolve()),
     }
     if behaviour == 'checkpoint':
         policy['checkpoint'] = str(ckpt.resolve())
-    _say(quiet, f'domain {domain}; bag {bag}; node logs {logs}/')
-    started = time.monotonic()
-    with GraphLauncher(domain, logs) as graph:
-        graph.start('recorder', {'output': str(bag.resolve())})
-        graph.start('viewpoint-server', common)
-        graph.start('detector', common)
-        graph.start('policy', policy)
-        _say(quiet, f'running {behaviour} on the {split} scenes over four processes ...')
-        while graph.wait('policy', 0.5) is None:
-            dead = [n for n in graph.nodes.values() if n.kind != 'policy' and not n.alive()]
-            if dead:
-                graph.stop()
-                raise CliError(
-                    f'node {dead[0].name} exited with status {dead[0].proc.returncode}; its '
-                    f'log ({dead[0].log_path}) ends with:\n{dead[0].log()[-1500:]}'
-                )
-        status = graph.stop()
-    elapsed = time.monotonic() - started
-    failed = {k: v for k, v in status.items() if v != 0}
-    if failed:
-        name = next(iter(failed))
-        raise CliError(
-            f'node {name} exited with status {failed[name]}; see {logs / (name + ".log")}:\n'
-            f'{graph.nodes[name].log()[-1500:]}'
+    try:
+        run = run_graph(
+            bag,
+            scenes={'data': str(root.resolve())},
+            policy=policy,
+            say=lambda text: _say(quiet, text),
+            running=f'running {behaviour} on the {split} scenes over four processes ...',
         )
+    except GraphRunError as exc:
+        raise CliError(str(exc)) from None
+    domain, logs, elapsed, own = run.domain, run.logs, run.seconds, run.policy_summary
     stats = episode_stats(iter_episodes(bag, events_only=True))
     report = check_bag(bag)
-    own = json.loads(summary_file.read_text(encoding='utf-8'))
     graph_rows = [{**s.to_dict(), 'split': split, 'where': 'graph (bag)'} for s in stats.values()]
     return {
         'data': str(root),

@@ -1,4 +1,4 @@
-"""``bilinear-aod scenes synth|info``: make a synthetic dataset, measure a dataset."""
+"""``bilinear-aod scenes synth|info|to-bag``: make, measure, or record a dataset as a scene bag."""
 
 from __future__ import annotations
 
@@ -90,6 +90,27 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_json_arg(info)
     info.set_defaults(func=_info)
 
+    to_bag = scenes.add_parser(
+        'to-bag',
+        help='record every view of some scenes, with their ground truth, as a scene bag',
+        description='Write a scene bag (rosbag2 folder, MCAP): for every view of every chosen '
+        "scene an /aod/image + /aod/viewpoint pair with one stamp and the view's ground "
+        'truth on /aod/ground_truth (split, targets, camera, annotations and visible masks), '
+        'so that the viewpoint server, the detector stub and the policy run from the bag '
+        'without the dataset folder (node parameter source=bag; bilinear-aod replay).',
+    )
+    to_bag.add_argument('data', type=Path, nargs='?', default=None, help='dataset root')
+    to_bag.add_argument('--out', type=Path, required=True, help='the bag folder to create')
+    to_bag.add_argument(
+        '--split',
+        choices=('all', 'seen', 'unseen'),
+        default='all',
+        help='scenes of this split (default: all)',
+    )
+    to_bag.add_argument('--scenes', nargs='+', default=None, help='only these scene ids')
+    add_json_arg(to_bag)
+    to_bag.set_defaults(func=_to_bag)
+
 
 def _synth(args: argparse.Namespace) -> int:
     from bilinear_aod.scenes.synth import SynthConfig, generate_dataset
@@ -156,4 +177,48 @@ def _info(args: argparse.Namespace) -> int:
             out.write(f'  {label:30}{vals}\n')
     if sheets:
         out.write(f'\ncontact sheets: {Path(sheets[0]).parent}/ ({len(sheets)} PNG)\n')
+    return 0
+
+
+def _to_bag(args: argparse.Namespace) -> int:
+    from bilinear_aod.cli import CliError
+    from bilinear_aod.episodes import check_bag
+    from bilinear_aod.nodes.sources import BopSceneSource, write_scene_bag
+    from bilinear_aod.scenes.dataset import load_dataset
+
+    if args.out.exists():
+        raise CliError(f'{args.out} exists; choose another --out')
+    dataset = load_dataset(args.data or default_data_dir())
+    ids = dataset.scene_ids if args.split == 'all' else list(dataset.splits[args.split])
+    if args.scenes:
+        outside = [s for s in args.scenes if s not in ids]
+        if outside:
+            raise CliError(f'scenes {outside} are not in split {args.split!r} of {dataset.root}')
+        ids = sorted(args.scenes)
+    if not ids:
+        raise CliError(f'split {args.split!r} of {dataset.root} has no scenes')
+    t0 = time.perf_counter()
+    views = write_scene_bag(
+        BopSceneSource(dataset, ids), args.out, ids, dataset=dataset, progress=not args.json
+    )
+    wall = time.perf_counter() - t0
+    size = sum(f.stat().st_size for f in args.out.iterdir() if f.is_file())
+    ok = check_bag(args.out).ok
+    if args.json:
+        emit_json(
+            {
+                'out': str(args.out),
+                'scenes': ids,
+                'views': views,
+                'bytes': size,
+                'seconds': wall,
+                'bag_ok': ok,
+            }
+        )
+    else:
+        print(
+            f'wrote {views} views of {len(ids)} scenes ({", ".join(ids)}) to {args.out}: '
+            f'{size / 2**20:.1f} MiB in {wall:.1f} s{"" if ok else " (check FAILED)"}'
+        )
+        print(f'next: bilinear-aod replay --bag {args.out} --behaviour oracle')
     return 0

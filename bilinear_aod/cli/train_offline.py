@@ -39,6 +39,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--batch-size', type=int, default=None, help='mini-batch (budget default)')
     p.add_argument('--image-size', type=int, default=None, help='observation side (budget)')
     p.add_argument('--behaviour', nargs='+', default=None, help='only these behaviour policies')
+    p.add_argument(
+        '--gamma', type=float, default=None, help='discount factor (default: the paper, 0.99)'
+    )
+    p.add_argument(
+        '--select-every',
+        type=int,
+        default=None,
+        help='every N updates, evaluate the greedy policy in-process on the seen scenes of '
+        '--data and keep the best in OUT/best/ (model selection on the training scenes)',
+    )
+    p.add_argument(
+        '--select-stride',
+        type=int,
+        default=1,
+        help='model selection from every k-th start view of each seen scene (default 1)',
+    )
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--threads', type=int, default=None, help='torch CPU threads')
     add_data_arg(p)
@@ -56,6 +72,12 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.select_every is not None and args.select_every < 1:
+        raise CliError('--select-every must be >= 1')
+    if args.select_stride < 1:
+        raise CliError('--select-stride must be >= 1')
+    if args.gamma is not None and not 0.0 < args.gamma <= 1.0:
+        raise CliError(f'--gamma must be in (0, 1], got {args.gamma}')
     missing = [str(b) for b in args.bags if not b.exists()]
     if missing:
         raise CliError(f'no such bag: {", ".join(missing)}')
@@ -65,21 +87,38 @@ def _run(args: argparse.Namespace) -> int:
     overrides: dict[str, Any] = {}
     if args.batch_size:
         overrides['batch_size'] = args.batch_size
+    if args.gamma is not None:
+        overrides['gamma'] = args.gamma
     dqn = budget.dqn_config(args.task, args.seed, **overrides)
     net = QNetConfig.from_dict({**budget.net.to_dict(), 'kind': args.policy})
+    image_size = args.image_size or budget.image_size
+    callback = _selection(args, image_size) if args.select_every else None
     cfg = OfflineConfig(
         updates=args.updates,
         target_sync_updates=args.sync,
-        image_size=args.image_size or budget.image_size,
+        log_every=args.select_every or 100,
+        image_size=image_size,
         policies=tuple(args.behaviour) if args.behaviour else None,
         progress=not args.json,
+        keep_best='select/sr_seen' if args.select_every else None,
     )
-    result = train_offline(args.bags, args.out, task=args.task, net=net, dqn=dqn, config=cfg)
+    result = train_offline(
+        args.bags,
+        args.out,
+        task=args.task,
+        net=net,
+        dqn=dqn,
+        config=cfg,
+        eval_callback=callback,
+        eval_every=args.select_every,
+    )
     report: dict[str, Any] = {
         'run_dir': str(result.run_dir),
         'transitions': result.transitions,
         'episodes_by_policy': result.episodes_by_policy,
         'updates': cfg.updates,
+        'best': result.best,
+        'seconds': result.history[-1]['seconds'] if result.history else None,
     }
     if not args.no_eval:
         report['evaluation'] = _evaluate(args, result, cfg.image_size)
@@ -95,6 +134,11 @@ def _run(args: argparse.Namespace) -> int:
             print(
                 f'  {row["policy"]:>10} on {row["split"]}: SR {row["sr"]:.1%}, '
                 f'APL {row["apl"]:.2f}'
+            )
+        if result.best is not None:
+            print(
+                f'  best on the seen scenes after {result.best["updates"]:.0f} updates '
+                f'(SR {result.best["select/sr_seen"]:.1%}): {result.run_dir / "best"}'
             )
         print(f'run folder: {result.run_dir}')
     return 0
@@ -112,8 +156,34 @@ def _evaluate(args: argparse.Namespace, result: Any, image_size: int) -> list[di
     env = make_aod_env(
         data, split='unseen', variant=task_variant(args.task), image_size=image_size
     )
-    learned = QPolicy(result.agent.greedy_policy(), f'offline-{args.policy}')
+    learned = [QPolicy(result.agent.greedy_policy(), f'offline-{args.policy}')]
+    if result.best is not None:
+        from bilinear_aod.agents.checkpoint import load_policy
+        from bilinear_aod.train import BEST_DIR
+
+        best = load_policy(result.run_dir / BEST_DIR)
+        learned.append(QPolicy(best, f'offline-{args.policy}-best'))
     rows = []
-    for pol in (learned, make_baseline('random', env, 0), make_baseline('oracle', env)):
+    for pol in (*learned, make_baseline('random', env, 0), make_baseline('oracle', env)):
         rows.append(evaluate(env, pol, split='unseen').summary())
     return rows
+
+
+def _selection(args: argparse.Namespace, image_size: int) -> Any:
+    from bilinear_aod.envs import make_aod_env
+    from bilinear_aod.envs.baselines import QPolicy
+    from bilinear_aod.evaluate import evaluate
+    from bilinear_aod.experiments import task_variant
+
+    data = args.data or default_data_dir()
+    if not Path(data).exists():
+        raise CliError(f'--select-every needs the seen scenes: no dataset at {data}')
+    env = make_aod_env(data, split='seen', variant=task_variant(args.task), image_size=image_size)
+
+    def select(agent: Any, updates: int) -> dict[str, float]:
+        result = evaluate(
+            env, QPolicy(agent.greedy_policy()), split='seen', start_stride=args.select_stride
+        )
+        return {'select/sr_seen': result.sr, 'select/apl_seen': result.apl}
+
+    return select

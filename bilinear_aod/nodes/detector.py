@@ -17,7 +17,7 @@ from typing import Any
 from bilinear_aod.detection import DetectorConfig, DetectorStub
 from bilinear_aod.nodes import messages
 from bilinear_aod.nodes.base import NodeLogic, Ports
-from bilinear_aod.nodes.sources import BopSceneSource, UnknownViewError
+from bilinear_aod.nodes.sources import BopSceneSource, UnknownViewError, check_source, open_dataset
 from bilinear_aod.paths import default_data_dir
 
 __all__ = ['DetectorNode', 'DetectorParams']
@@ -29,8 +29,13 @@ _DEFAULT = DetectorConfig()
 class DetectorParams:
     """Parameters of the detector stub node (the scoring ones are ``DetectorConfig``'s)."""
 
+    source: str = 'bop'
+    """Where the scenes' ground truth comes from: ``bop`` (the dataset folder ``data``) or
+    ``bag`` (the ground truth recorded in the scene bag ``scene_bag``)."""
     data: str = ''
     """Dataset root with the scenes' ground truth; empty: the project's default data folder."""
+    scene_bag: str = ''
+    """Scene bag folder for ``source=bag`` (made by ``bilinear-aod scenes to-bag``)."""
     threshold: float = _DEFAULT.threshold
     """Score at and above which an object counts as identified (default 0.9)."""
     visib_low: float = _DEFAULT.visib_low
@@ -51,6 +56,7 @@ class DetectorParams:
     def __post_init__(self) -> None:
         if self.max_pending < 1:
             raise ValueError(f'max_pending must be >= 1, got {self.max_pending}')
+        check_source(self.source, self.scene_bag)
         self.detector_config()  # its own checks
 
     def detector_config(self) -> DetectorConfig:
@@ -82,7 +88,9 @@ class DetectorNode(NodeLogic):
         self, params: DetectorParams, ports: Ports, source: BopSceneSource | None = None
     ) -> None:
         super().__init__(params, ports)
-        self.source = source or BopSceneSource(params.data or default_data_dir())
+        self.source = source or BopSceneSource(
+            open_dataset(params.source, params.data or default_data_dir(), params.scene_bag)
+        )
         self.stub = DetectorStub(params.detector_config())
         # Detections are a function of (scene, view): computed once (boxes read masks, ~40 ms at
         # 640 px), then served from here.

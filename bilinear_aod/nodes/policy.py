@@ -50,6 +50,7 @@ from bilinear_aod.evaluate import episode_seed
 from bilinear_aod.nodes import messages
 from bilinear_aod.nodes.base import NodeLogic, Ports
 from bilinear_aod.nodes.errors import MissingCheckpointError, SessionLockedError
+from bilinear_aod.nodes.sources import check_source, open_dataset
 from bilinear_aod.paths import default_data_dir
 from bilinear_aod.scenes.dataset import SPLITS, Dataset
 from bilinear_aod.task import VARIANTS, SceneTask, TaskConfig
@@ -90,9 +91,14 @@ class PolicyParams:
     policy_name: str = ''
     """Name recorded in the episode events; empty: the behaviour's (``bilinear``, ``linear``,
     ``oracle``, ``random``, with ``-eps<epsilon>`` when noisy)."""
+    source: str = 'bop'
+    """Where the scenes, splits, targets and ground truth come from: ``bop`` (the dataset
+    folder ``data``) or ``bag`` (the ground truth recorded in the scene bag ``scene_bag``)."""
     data: str = ''
     """Dataset root (scenes, splits, targets, ground truth for the schedule and the oracle);
     empty: the project's default data folder."""
+    scene_bag: str = ''
+    """Scene bag folder for ``source=bag`` (made by ``bilinear-aod scenes to-bag``)."""
     split: str = 'unseen'
     """Scenes the schedule draws from: ``seen``, ``unseen`` or ``all``."""
     scenes: str = ''
@@ -142,6 +148,7 @@ class PolicyParams:
     def __post_init__(self) -> None:
         if self.behaviour not in BEHAVIOURS:
             raise ValueError(f'behaviour must be one of {", ".join(BEHAVIOURS)}')
+        check_source(self.source, self.scene_bag)
         if not 0.0 <= self.epsilon <= 1.0:
             raise ValueError(f'epsilon must be in [0, 1], got {self.epsilon}')
         if self.split not in SPLITS:
@@ -365,7 +372,9 @@ class PolicyNode(NodeLogic):
         greedy: Any = None,
     ) -> None:
         super().__init__(params, ports)
-        self.dataset = dataset or Dataset(params.data or default_data_dir())
+        self.dataset = dataset or open_dataset(
+            params.source, params.data or default_data_dir(), params.scene_bag
+        )
         variant, image_size, base = self._load_behaviour(greedy)
         self.config = TaskConfig(
             variant=variant,
