@@ -25,6 +25,7 @@ __all__ = [
     'Row',
     'Scale',
     'interleaved',
+    'load_average',
     'machine_info',
     'markdown_table',
     'percentile_ms',
@@ -144,13 +145,31 @@ def _version(dist: str) -> str:
 
 
 def _cpu_model() -> str:
+    fields: dict[str, str] = {}
     try:
         for line in Path('/proc/cpuinfo').read_text().splitlines():
-            if line.startswith('model name'):
-                return line.split(':', 1)[1].strip()
+            key, _, value = line.partition(':')
+            fields.setdefault(key.strip(), value.strip())
     except OSError:
-        pass
-    return platform.processor() or platform.machine()
+        return platform.processor() or platform.machine()
+    flags = set(fields.get('flags', '').split())
+    simd = [f for f in ('avx512f', 'avx2', 'fma') if f in flags]
+    parts = [
+        f'family {fields.get("cpu family", "?")} model {fields.get("model", "?")}',
+        f'{float(fields.get("cpu MHz", "nan")):.0f} MHz',
+        '/'.join(simd) or 'no AVX2',
+    ]
+    if 'hypervisor' in flags:
+        parts.append('virtual machine')
+    return f'{fields.get("model name", platform.machine())} ({", ".join(parts)})'
+
+
+def load_average() -> str:
+    """The 1, 5 and 15 minute load averages, as text."""
+    try:
+        return ', '.join(f'{x:.2f}' for x in os.getloadavg())
+    except OSError:
+        return 'unknown'
 
 
 def machine_info() -> dict[str, str]:
@@ -161,15 +180,11 @@ def machine_info() -> dict[str, str]:
     import torch
 
     usable = len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else os.cpu_count()
-    try:
-        load = ', '.join(f'{x:.2f}' for x in os.getloadavg())
-    except OSError:
-        load = 'unknown'
     return {
         'date': dt.datetime.now(dt.UTC).strftime('%Y-%m-%d %H:%M UTC'),
         'cpu': _cpu_model(),
         'cores': f'{os.cpu_count()} logical, {usable} usable by this process',
-        'load average at start': load,
+        'load average at start (1, 5, 15 min)': load_average(),
         'python': platform.python_version(),
         'torch': f'{torch.__version__} ({torch.get_num_threads()} threads by default)',
         'numpy': np.__version__,

@@ -13,7 +13,7 @@ from pathlib import Path
 import time
 from typing import Any
 
-from bench._harness import Row, Scale, markdown_table
+from bench._harness import Row, Scale, load_average, markdown_table
 
 __all__ = ['BENCHMARKS', 'RESULTS', 'results_markdown', 'run_suite', 'write_results']
 
@@ -69,15 +69,23 @@ def run_suite(
     return rows
 
 
-def results_markdown(rows: list[Row], scale: Scale, info: dict[str, str], seconds: float) -> str:
+def results_markdown(
+    rows: list[Row], scale: Scale, info: dict[str, str], seconds: float, threads: int = 1
+) -> str:
     """The text of ``bench/results.md``.
 
     :param rows: every row.
     :param scale: the scale they were measured at.
     :param info: :func:`~bench._harness.machine_info` of the run.
     :param seconds: how long the run took.
+    :param threads: torch threads while measuring.
     :return: markdown.
     """
+    info = {
+        **info,
+        'load average at end (1, 5, 15 min)': load_average(),
+        'torch threads while measuring': str(threads),
+    }
     met = [r for r in rows if r.met is True]
     missed = [r for r in rows if r.met is False]
     lines = [
@@ -87,7 +95,9 @@ def results_markdown(rows: list[Row], scale: Scale, info: dict[str, str], second
         'figure is a median (or the percentile named) of repetitions in which ours and the '
         'peer alternate on the same machine in the same run. The ratio is ours relative to '
         'the peer, above 1 when ours is better; a goal is a minimum ratio. Rows without a goal '
-        'are for information. Benchmarks are not tests: nothing here is checked in CI.',
+        'are for information. Benchmarks are not tests: nothing here is checked in CI. The '
+        'machine is shared (see the load averages): absolute figures move with the load of '
+        'the other jobs, the side-by-side ratios much less.',
         '',
         '## Machine',
         '',

@@ -120,7 +120,8 @@ def _run(args: argparse.Namespace) -> int:
     rows = suite.run_suite(names, scale, cache, threads=args.threads, on_rows=progress)
     seconds = time.perf_counter() - t0
     if out is not None:
-        suite.write_results(suite.results_markdown(rows, scale, info, seconds), out)
+        text = suite.results_markdown(rows, scale, info, seconds, args.threads)
+        suite.write_results(text, out)
     if args.json:
         emit_json({'scale': scale, 'machine': info, 'rows': [r.as_dict() for r in rows]})
         return 0
