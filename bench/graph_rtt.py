@@ -2,7 +2,8 @@
 
 Ours: the four-process graph of :mod:`bench.graph_latency` (recorder, viewpoint server,
 detector stub, random policy over Cyclone DDS); the policy times each step cycle,
-``NextView`` published -> image, viewpoint and detection back -> the next ``NextView``.
+``NextView`` published -> image, viewpoint and detection back -> the next ``NextView``, and
+within it the view round trip, ``NextView`` published -> image and viewpoint received.
 
 The floors, each a request of 128 bytes (a ``NextView``) answered by one sample the size of
 the step's ``sensor_msgs/Image`` (one image to one reader, where the graph sends it to three):
@@ -163,12 +164,14 @@ def run(scale: Scale, cache: Path) -> list[Row]:
         data = synth_dataset(cache, 1, size)
         payload = image_payload(size)
         cycles: list[float] = []
+        views: list[float] = []
         raw: list[np.ndarray] = []
         c_floor: list[float] = []
         for _ in range(reps):
             with tempfile.TemporaryDirectory() as work:
                 g = graph_run(data, steps, 0.2, Path(work))
             cycles.append(g['cycle_p50'])
+            views.append(g['view_p50'])
             raw.append(pingpong(payload, pick(scale, 30, 500, 1000)))
             if scale != 'tiny':
                 c = ddsperf(payload, pick(scale, 0, 3, 5))
@@ -190,6 +193,19 @@ def run(scale: Scale, cache: Path) -> list[Row]:
                 command=COMMAND,
                 goal=1 / 3,
                 note=note,
+            )
+        )
+        rows.append(
+            Row(
+                NAME,
+                f'graph view round trip p50 (NextView -> image + viewpoint back), {size}x{size}',
+                float(np.median(views)) * 1e3,
+                'raw cyclonedds-python ping-pong',
+                floor,
+                'ms',
+                higher_is_better=False,
+                command=COMMAND,
+                note='the part of the step that is one request and one image answer',
             )
         )
         if c_floor:

@@ -247,6 +247,7 @@ def replay(
     :raises SceneBagError: for a scene bag without ground truth.
     """
     from bilinear_aod.episodes import check_bag, episode_stats, iter_episodes
+    from bilinear_aod.evaluate import EvalResult
     from bilinear_aod.nodes.sources import SceneBagDataset
 
     tell = _say(quiet)
@@ -307,13 +308,13 @@ def replay(
     if compare and not epsilon:
         result = _in_process(truth, ids, behaviour, ckpt, seed, run.policy_summary)
         records = result.episodes[:episodes] if episodes else result.episodes
-        from bilinear_aod.evaluate import EvalResult
-
         result = EvalResult(result.policy, split, result.variant, list(records))
         report['in_process'] = {**result.summary(), 'where': 'in-process (scene bag)'}
         report['mismatches'] = compare_episodes(got, records)
         report['agree'] = not report['mismatches']
-        report['baselines'] = _baselines(truth, ids, split, seed, run.policy_summary, behaviour)
+        report['baselines'] = _baselines(
+            truth, ids, split, seed, run.policy_summary, behaviour, episodes
+        )
     return report
 
 
@@ -364,9 +365,10 @@ def _baselines(
     seed: int,
     summary: Mapping[str, Any],
     behaviour: str,
+    episodes: int = 0,
 ) -> list[dict[str, Any]]:
     from bilinear_aod.envs.baselines import make_baseline
-    from bilinear_aod.evaluate import evaluate
+    from bilinear_aod.evaluate import EvalResult, evaluate
 
     env = _env(truth, ids, str(summary.get('variant') or 'map'), 64)
     rows = []
@@ -374,6 +376,8 @@ def _baselines(
         if name == behaviour:  # already the in-process row
             continue
         result = evaluate(env, make_baseline(name, env, seed), split=split, seed=seed)
+        if episodes:
+            result = EvalResult(result.policy, split, result.variant, result.episodes[:episodes])
         rows.append({**result.summary(), 'where': 'in-process (scene bag)'})
     return rows
 
