@@ -40,7 +40,7 @@ if [[ ! -f "$stamp" || pyproject.toml -nt "$stamp" ]]; then
   echo "setup: installing the package and its dependencies into .venv"
   .venv/bin/python -m pip install -q --upgrade pip 'setuptools>=77' wheel
   extras=""
-  ((with_test)) && extras="[test]"
+  ((with_test)) && extras="[test,bench]"  # the benchmark smoke tests and the ONNX path run in CI
   .venv/bin/python -m pip install -q -e ".${extras}"
   touch "$stamp"
 fi

@@ -251,7 +251,9 @@ def test_checkpoint_round_trip_and_policy(tmp_path):
     on_disk = json.loads((tmp_path / CONFIG_FILE).read_text())
     assert on_disk['format_version'] == 1 and on_disk['net']['kind'] == 'bilinear'
     assert not (tmp_path / REPLAY_FILE).exists()
-    policy = load_policy(tmp_path / CHECKPOINT_FILE, task='fake-task', kind='bilinear')
+    policy = load_policy(
+        tmp_path / CHECKPOINT_FILE, task='fake-task', kind='bilinear', backend='eager'
+    )
     assert isinstance(policy, GreedyPolicy)
     obs = _obs(4)
     np.testing.assert_allclose(policy.q_values(obs), agent.q_values(obs), rtol=1e-6)

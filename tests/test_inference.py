@@ -64,8 +64,8 @@ def test_load_policy_auto_acts_as_the_saved_agent(tmp_path):
         DQNConfig(seed=4, buffer_size=64), QNetConfig(kind='bilinear', **SMALL), SHAPE, 16
     )
     save_checkpoint(tmp_path, agent, task='fake-task')
-    fast = load_policy(tmp_path, backend='auto')
-    plain = load_policy(tmp_path)
+    fast = load_policy(tmp_path)  # the default path is the fast one
+    plain = load_policy(tmp_path, backend='eager')
     assert (fast.backend, plain.backend) == ('onnxruntime', 'eager')
     for obs in _test_set()[:24]:
         assert fast.act(obs) == plain.act(obs) == agent.act(obs, epsilon=0.0)
@@ -120,3 +120,11 @@ def test_auto_is_eager_without_onnxruntime_and_says_nothing(monkeypatch, recwarn
 def test_unknown_backends_are_refused():
     with pytest.raises(ValueError, match='backend'):
         make_q_function(_net(), 'tensorrt')  # type: ignore[arg-type]
+
+
+def test_the_policy_node_decides_on_the_fast_path_by_default():
+    from bilinear_aod.nodes.policy import PolicyParams
+
+    assert PolicyParams().backend == 'auto'
+    with pytest.raises(ValueError, match='backend'):
+        PolicyParams(backend='tensorrt')

@@ -480,7 +480,7 @@ def load_policy(
     obs_shape: Sequence[int] | None = None,
     n_actions: int | None = None,
     device: str | torch.device = 'cpu',
-    backend: Backend = 'eager',
+    backend: Backend = 'auto',
 ) -> GreedyPolicy:
     """The greedy policy of a checkpoint's online network, for evaluation and the nodes.
 
@@ -490,10 +490,11 @@ def load_policy(
     :param obs_shape: required ``(C, H, W)`` (``None``: any).
     :param n_actions: required action count (``None``: any).
     :param device: where the network runs.
-    :param backend: ``'eager'``: the network in PyTorch (Q-values exactly those of the saved
-        agent). ``'auto'``: ONNX Runtime on the CPU when installed and checked against eager
-        PyTorch (same actions, Q-values within 1e-4 relative, about 2x faster per decision
-        on a CPU), else eager; ``'onnxruntime'``: that or an error (see
+    :param backend: ``'auto'`` (the default, what the policy node, ``evaluate``, ``replay``
+        and ``reproduce`` use): ONNX Runtime on the CPU when installed and checked against
+        eager PyTorch (same actions, Q-values within 1e-4 relative, faster per decision on a
+        CPU), else eager. ``'eager'``: the network in PyTorch (Q-values exactly those of the
+        saved agent); ``'onnxruntime'``: that or an error (see
         :func:`bilinear_aod.agents.inference.make_q_function`). ONNX Runtime uses
         ``torch.get_num_threads()`` threads.
     :return: a :class:`GreedyPolicy` (``act(obs) -> int``, ``q_values(obs) -> ndarray``).

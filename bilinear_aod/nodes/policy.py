@@ -142,12 +142,17 @@ class PolicyParams:
     """Write the final summary (SR, APL, every episode, step latencies) here as JSON."""
     device: str = 'cpu'
     """Torch device of the Q-network."""
+    backend: str = 'auto'
+    """Where Q-values are computed: ``auto`` (ONNX Runtime where installed and checked
+    against PyTorch, else PyTorch), ``onnxruntime`` or ``eager`` (PyTorch)."""
     torch_threads: int = 1
     """Torch CPU threads (0: torch's default)."""
 
     def __post_init__(self) -> None:
         if self.behaviour not in BEHAVIOURS:
             raise ValueError(f'behaviour must be one of {", ".join(BEHAVIOURS)}')
+        if self.backend not in ('auto', 'onnxruntime', 'eager'):
+            raise ValueError('backend must be one of auto, onnxruntime, eager')
         check_source(self.source, self.scene_bag)
         if not 0.0 <= self.epsilon <= 1.0:
             raise ValueError(f'epsilon must be in [0, 1], got {self.epsilon}')
@@ -838,7 +843,7 @@ def _load_checkpoint(p: PolicyParams) -> tuple[Any, str, int]:
     size = cfg.obs_shape[1]
     if p.image_size and p.image_size != size:
         raise ValueError(f'{p.checkpoint} takes {size} px observations, not {p.image_size}')
-    greedy = load_policy(path, device=p.device)
+    greedy = load_policy(path, device=p.device, backend=p.backend)  # type: ignore[arg-type]
     return greedy, variant, size
 
 

@@ -80,6 +80,9 @@ policy:
     summary_file: ''
     # Torch device of the Q-network.
     device: cpu
+    # Where Q-values are computed: auto (ONNX Runtime where installed and checked against
+    # PyTorch, else PyTorch), onnxruntime or eager (PyTorch).
+    backend: auto
     # Torch CPU threads (0: torch's default).
     torch_threads: 1
 
