@@ -117,7 +117,8 @@ def test_a_signal_stops_the_demo_and_every_node(
     tmp_path: Path, synth_root: Path, sig: signal.Signals
 ) -> None:
     demo = subprocess.Popen(
-        [sys.executable, '-m', 'bilinear_aod', 'demo', '--behaviour', 'random'],
+        # every split: enough episodes that the demo is still running when signalled
+        [sys.executable, '-m', 'bilinear_aod', 'demo', '--behaviour', 'random', '--split', 'all'],
         cwd=tmp_path,
         env={**os.environ, 'BILINEAR_AOD_DATA': str(synth_root)},
         stdout=subprocess.PIPE,
@@ -137,7 +138,8 @@ def test_a_signal_stops_the_demo_and_every_node(
             if log.is_file() and 'up on domain' in log.read_text():
                 break
             time.sleep(0.2)
-        time.sleep(1.0)
+        time.sleep(0.5)
+        assert demo.poll() is None, 'the demo ended before the signal: give it more episodes'
         demo.send_signal(sig)
         status = demo.wait(60)
     finally:
