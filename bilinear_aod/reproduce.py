@@ -342,7 +342,7 @@ def _plot_table1(
 
     names = [*policies, 'oracle', 'random']
     colors = {'linear': '#4c72b0', 'bilinear': '#dd8452', 'oracle': '#55a868', 'random': '#8c8c8c'}
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.1), sharey=True)
     width = 0.8 / len(names)
     for ax, split in zip(axes, ('seen', 'unseen')):
         for j, name in enumerate(names):
@@ -361,8 +361,9 @@ def _plot_table1(
         ax.set_ylim(0, 1.05)
         ax.grid(axis='y', alpha=0.3)
     axes[0].set_ylabel('success rate')
-    axes[1].legend(loc='upper right', fontsize=8)
-    fig.tight_layout()
+    handles, labels = axes[1].get_legend_handles_labels()  # below the bars, never over them
+    fig.legend(handles, labels, loc='lower center', ncol=len(names), fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -459,10 +460,7 @@ def reproduce_fig5(
     for t, p, s in tqdm(jobs, desc='fig5 runs', disable=not progress):
         assert task_family(t) == 'gridworld'
         run_dir = out / 'runs' / f'{t}-{p}-s{s}'
-        if (
-            not (run_dir / 'episodes.csv').is_file()
-            or (run_dir / 'checkpoint.pt').stat().st_size == 0
-        ):
+        if not (run_dir / 'done.json').is_file():  # not trained, or interrupted: (re)start
             train(
                 env_factory(t, None, budget.image_size),
                 run_dir,
