@@ -3,15 +3,29 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 import json
 import math
 from pathlib import Path
+import signal
 import sys
-from typing import Any
+from typing import Any, TypeVar
 
 from bilinear_aod.paths import DEFAULT_DATA_HELP
 
-__all__ = ['add_data_arg', 'add_json_arg', 'emit_json', 'jsonable']
+__all__ = [
+    'SIGTERM_STATUS',
+    'add_data_arg',
+    'add_json_arg',
+    'emit_json',
+    'jsonable',
+    'until_sigterm',
+]
+
+T = TypeVar('T')
+
+SIGTERM_STATUS = 128 + signal.SIGTERM
+"""Exit status of a verb stopped by SIGTERM (the shell's convention)."""
 
 
 def add_data_arg(parser: argparse.ArgumentParser) -> None:
@@ -59,3 +73,27 @@ def emit_json(value: Any) -> None:
     """
     json.dump(jsonable(value), sys.stdout, indent=2, allow_nan=False)
     sys.stdout.write('\n')
+
+
+class _TerminatedError(Exception):
+    """SIGTERM arrived."""
+
+
+def until_sigterm(job: Callable[[], T]) -> T | None:
+    """Run a graph job so that SIGTERM unwinds it like Ctrl-C (its nodes are stopped).
+
+    :param job: the job.
+    :return: its result, or ``None`` after SIGTERM (with a line on stderr saying so).
+    """
+
+    def terminate(signum: int, frame: Any) -> None:
+        raise _TerminatedError
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        return job()
+    except _TerminatedError:
+        print('terminated: every node was stopped', file=sys.stderr)
+        return None
+    finally:
+        signal.signal(signal.SIGTERM, previous)

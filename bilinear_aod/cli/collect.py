@@ -4,19 +4,12 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-import signal
-import sys
-from typing import Any
 
 from bilinear_aod.cli import CliError
-from bilinear_aod.cli._common import add_json_arg, emit_json
+from bilinear_aod.cli._common import SIGTERM_STATUS, add_json_arg, emit_json, until_sigterm
 from bilinear_aod.paths import DEFAULT_DATA_HELP, default_data_dir
 
 __all__ = ['register']
-
-
-class _TerminatedError(Exception):
-    """SIGTERM arrived."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -88,32 +81,27 @@ def _run(args: argparse.Namespace) -> int:
     elif not args.scene_bag.exists():
         raise CliError(f'no scene bag at {args.scene_bag}')
 
-    def terminate(signum: int, frame: Any) -> None:
-        raise _TerminatedError
-
-    previous = signal.signal(signal.SIGTERM, terminate)
     try:
-        result = collect(
-            behaviour=args.behaviour,
-            episodes=args.episodes,
-            data=data,
-            scene_bag=args.scene_bag,
-            checkpoint=args.checkpoint,
-            epsilon=args.epsilon,
-            split=args.split,
-            scenes=tuple(args.scenes),
-            variant=args.variant,
-            seed=args.seed,
-            out=args.out,
-            quiet=args.json,
+        result = until_sigterm(
+            lambda: collect(
+                behaviour=args.behaviour,
+                episodes=args.episodes,
+                data=data,
+                scene_bag=args.scene_bag,
+                checkpoint=args.checkpoint,
+                epsilon=args.epsilon,
+                split=args.split,
+                scenes=tuple(args.scenes),
+                variant=args.variant,
+                seed=args.seed,
+                out=args.out,
+                quiet=args.json,
+            )
         )
     except GraphRunError as exc:
         raise CliError(str(exc)) from None
-    except _TerminatedError:
-        print('terminated: every node was stopped', file=sys.stderr)
-        return 128 + signal.SIGTERM
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    if result is None:
+        return SIGTERM_STATUS
     if args.json:
         emit_json(result)
         return 0

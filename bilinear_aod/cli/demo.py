@@ -13,19 +13,13 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-import signal
-import sys
 from typing import Any
 
 from bilinear_aod.cli import CliError
-from bilinear_aod.cli._common import add_json_arg, emit_json
+from bilinear_aod.cli._common import SIGTERM_STATUS, add_json_arg, emit_json, until_sigterm
 from bilinear_aod.paths import DEFAULT_DATA_HELP, default_data_dir
 
 __all__ = ['ensure_dataset', 'register', 'run_demo']
-
-
-class _TerminatedError(Exception):
-    """SIGTERM arrived."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -198,12 +192,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.episodes < 0:
         raise CliError('--episodes must be >= 0')
 
-    def terminate(signum: int, frame: Any) -> None:
-        raise _TerminatedError
-
-    previous = signal.signal(signal.SIGTERM, terminate)
-    try:
-        result = run_demo(
+    result = until_sigterm(
+        lambda: run_demo(
             behaviour=args.behaviour,
             checkpoint=args.checkpoint,
             data=args.data,
@@ -212,11 +202,9 @@ def _run(args: argparse.Namespace) -> int:
             bags=args.bags,
             quiet=args.json,
         )
-    except _TerminatedError:
-        print('terminated: every node was stopped', file=sys.stderr)
-        return 128 + signal.SIGTERM
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    )
+    if result is None:
+        return SIGTERM_STATUS
     if args.json:
         emit_json(result)
     else:

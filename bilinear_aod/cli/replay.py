@@ -4,18 +4,12 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-import signal
-import sys
 from typing import Any
 
 from bilinear_aod.cli import CliError
-from bilinear_aod.cli._common import add_json_arg, emit_json
+from bilinear_aod.cli._common import SIGTERM_STATUS, add_json_arg, emit_json, until_sigterm
 
 __all__ = ['register']
-
-
-class _TerminatedError(Exception):
-    """SIGTERM arrived."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -114,31 +108,26 @@ def _run(args: argparse.Namespace) -> int:
     if args.checkpoint is not None and args.behaviour != 'checkpoint':
         raise CliError(f'--checkpoint is for --behaviour checkpoint, not {args.behaviour}')
 
-    def terminate(signum: int, frame: Any) -> None:
-        raise _TerminatedError
-
-    previous = signal.signal(signal.SIGTERM, terminate)
     try:
-        result = replay(
-            args.bag,
-            behaviour=args.behaviour,
-            checkpoint=args.checkpoint,
-            epsilon=args.epsilon,
-            seed=args.seed,
-            split=args.split,
-            scenes=tuple(args.scenes),
-            episodes=args.episodes,
-            out=args.out,
-            compare=not args.no_compare,
-            quiet=args.json,
+        result = until_sigterm(
+            lambda: replay(
+                args.bag,
+                behaviour=args.behaviour,
+                checkpoint=args.checkpoint,
+                epsilon=args.epsilon,
+                seed=args.seed,
+                split=args.split,
+                scenes=tuple(args.scenes),
+                episodes=args.episodes,
+                out=args.out,
+                compare=not args.no_compare,
+                quiet=args.json,
+            )
         )
     except GraphRunError as exc:
         raise CliError(str(exc)) from None
-    except _TerminatedError:
-        print('terminated: every node was stopped', file=sys.stderr)
-        return 128 + signal.SIGTERM
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    if result is None:
+        return SIGTERM_STATUS
     if args.json:
         emit_json(result)
     else:
