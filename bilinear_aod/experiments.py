@@ -4,13 +4,22 @@ A *task* names an environment family: ``aod-map``, ``aod-mop1``, ``aod-mop2`` (a
 detection on a dataset's seen scenes) and ``gridworld10``, ``gridworld20``. A *budget* says how
 much compute a run gets and how the paper's settings are scaled down to fit:
 
-- ``tiny``: CI-sized (a few seconds per run on 32 x 32 images, narrow conv streams);
-- ``small``: what two CPU cores finish in about two hours for the whole of Table 1;
-- ``paper``: the paper's settings (64 x 64 images, Fig. 3 trunk, batch 64, target update
-  every 400 / 100 episodes); needs a GPU.
+- ``tiny``: CI-sized: 32 x 32 images, narrow conv streams (4-8 channels), 150 AOD / 100 Grid
+  World episodes, 4 fresh synthetic scenes (about 10 s per AOD run and 1.5 min per 20 x 20
+  Grid World run on one CPU core);
+- ``small``: what made the committed results on two CPU cores: 32 x 32 images, 1,000 AOD
+  episodes, 400 Grid World episodes with 8-16 channel streams, double DQN with Huber loss,
+  model selection on seen scenes. The whole of Table 1 (18 runs) took about 3.5 h on the shared
+  2-core machine, Fig. 5 10-20 min per 20 x 20 run (``docs/results/``);
+- ``paper``: the paper's settings (64 x 64 images, Fig. 3 trunk, batch 64, an update every
+  step, MSE with eq. 8's max target, target update every 400 / 100 episodes, 20,000 and
+  40,000 Grid World episodes) and our choices where it states none (20,000 AOD episodes,
+  ``learning_starts`` 1,000, epsilon decayed over 5,000 episodes); needs a GPU.
 
-Every departure a budget makes from the paper is a field of the budget, listed in
-``docs/paper-departures.md``.
+Every departure a budget makes from the paper is a field of the budget (its ``dqn`` and
+``gridworld_dqn`` overrides, its networks, episodes and evaluation), listed per budget in
+``docs/paper-departures.md``. ``notes`` summarises a budget in a sentence and is not the full
+list.
 """
 
 from __future__ import annotations
@@ -102,7 +111,8 @@ class Budget:
     data_image_size: int = 128
     """Image side of that fresh synthetic set."""
     notes: str = ''
-    """What this budget changes from the paper, in a sentence."""
+    """What this budget changes from the paper, in a sentence (a summary: the fields above are
+    the settings)."""
 
     def dqn_config(self, task: str, seed: int, **overrides: Any) -> DQNConfig:
         """The DQN settings of a run.

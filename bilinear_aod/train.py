@@ -1,9 +1,9 @@
 """Online DQN training on any Gymnasium environment with ``uint8`` image observations.
 
-:func:`train` runs episodes with a :class:`~bilinear_aod.agents.dqn.DQNAgent` (one update after
-every step once the buffer is warm, target sync every ``target_update_episodes``), writes one
-row of metrics per episode to ``episodes.csv`` and TensorBoard, checkpoints the run folder
-every ``checkpoint_every`` episodes and at the end, calls an evaluation callback every
+:func:`train` runs episodes with a :class:`~bilinear_aod.agents.dqn.DQNAgent` (one update every
+``train_every`` steps once the buffer is warm, target sync every ``target_update_episodes``),
+writes one row of metrics per episode to ``episodes.csv`` and TensorBoard, checkpoints the run
+folder every ``checkpoint_every`` episodes and at the end, calls an evaluation callback every
 ``eval_every`` episodes, and resumes from the run folder's checkpoint with ``resume=True``.
 
 Episode ``k`` (0-based) resets the environment with a seed derived from ``(env_seed, k)``, so a

@@ -3,7 +3,10 @@
 The algorithm of the paper (sec. 2.2 and 3): a dueling Q-network (linear or bilinear, from
 :mod:`bilinear_aod.nets`), prioritized experience replay, one Adam update of a mini-batch of 64
 after each environment step, the mean squared TD error as the loss, and a target network copied
-from the online one every 400 (AOD) or 100 (Grid World) episodes. The TD target is eq. 8::
+from the online one every 400 (AOD) or 100 (Grid World) episodes. These are
+:class:`DQNConfig`'s defaults and the ``paper`` budget's; the ``small`` and ``tiny`` budgets
+(:data:`bilinear_aod.experiments.BUDGETS`) use smaller batches, one update every 4 steps,
+shorter target periods, double DQN and the Huber loss. The TD target is eq. 8::
 
     y = r + gamma * (1 - done) * max_a' Q_target(s', a')
 
@@ -85,19 +88,23 @@ class DQNConfig:
     epsilon_end: float = 0.05
     """Final exploration rate (not in the paper)."""
     epsilon_decay_episodes: int = 1000
-    """Episodes over which epsilon falls linearly to ``epsilon_end`` (not in the paper)."""
+    """Episodes over which epsilon falls linearly to ``epsilon_end`` (not in the paper). The
+    budgets override it: 5,000 (``paper``), 600 AOD / 250 Grid World (``small``), 100
+    (``tiny``); this default serves only a config built without a budget."""
     loss: LossKind = 'mse'
-    """``'mse'``: mean squared TD error (the paper); ``'huber'``: Huber loss."""
+    """``'mse'``: mean squared TD error (the paper); ``'huber'``: Huber loss (the ``small`` and
+    ``tiny`` budgets)."""
     huber_delta: float = 1.0
     """Threshold of the Huber loss (``loss='huber'`` only)."""
     double_dqn: bool = False
     """Choose the next action with the online network, value it with the target (a departure
-    from the paper's eq. 8)."""
+    from the paper's eq. 8; the ``small`` and ``tiny`` budgets)."""
     grad_clip_norm: float | None = None
     """Clip the gradient's global L2 norm to this value; ``None``: no clipping (the paper)."""
     learning_starts: int = 1000
     """Updates start once the buffer holds this many transitions (and a full batch); not in
-    the paper. A run resumed without its replay buffer fills it again first."""
+    the paper. The ``paper`` budget keeps this default; ``small`` sets 300, ``tiny`` 100. A run
+    resumed without its replay buffer fills it again first."""
     train_every: int = 1
     """One update every this many environment steps (paper: after each step)."""
     bootstrap_on_truncation: bool = False

@@ -1,19 +1,22 @@
 """Grid World (paper sec. 3, after Zhang & Sutton 2017) with pixel observations.
 
-The agent starts at the same cell every episode (top-left) and must reach a fixed goal
-(bottom-right) past fixed walls, with four actions (left, right, up, down). Rewards, as in the
-paper: -0.1 for bumping into a wall or the border (the agent stays where it is), +1 at the goal
-(the episode ends), -0.1 at the last allowed step ("no further step is allowed"; the episode
-is truncated), 0 otherwise.
+The agent starts at the same cell every episode (top-left, our choice) and must reach a fixed
+goal (bottom-right, our choice) past fixed walls, with four actions (left, right, up, down).
+Rewards, as in the paper: -0.1 for bumping into a wall or the border (the agent stays where it
+is and the episode goes on: our reading of the paper's "it stops moving"), +1 at the goal (the
+episode ends), -0.1 at the last allowed step ("no further step is allowed"; the episode is
+truncated; -0.1 also when that step bumps), 0 otherwise.
 
 The paper does not publish its layouts, so ours are generated once from a seed and fixed:
-each cell a wall with probability 0.3, redrawn until the goal is reachable and the shortest
-path is at least 1.2 times the Manhattan distance (the walls matter). :func:`layout` returns them
-and :func:`layout_text` draws them; ``docs/gridworld.md`` shows both default layouts. The
-episode limit (not in the paper) is ``10 * size`` steps.
+each cell a wall with probability ``density`` (default 0.2), the start and goal cells kept
+free, redrawn until the goal is reachable and the shortest path is at least 1.2 times the
+Manhattan distance (the walls matter). :func:`layout` returns them and :func:`layout_text`
+draws them; ``docs/gridworld.md`` shows both default layouts. The episode limit (not in the
+paper) is ``10 * size`` steps.
 
-Observations are ``(3, S, S)`` uint8 images: free cells light grey, walls black, the goal
-green, the agent white.
+Observations are ``(3, S, S)`` uint8 images (``S`` = ``image_size``; 64 by default, 32 in the
+``small`` and ``tiny`` budgets): free cells light grey, walls black, the goal green, the agent
+white, each cell a block of about ``S / size`` pixels (nearest-neighbour resizing).
 """
 
 from __future__ import annotations

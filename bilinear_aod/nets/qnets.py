@@ -4,12 +4,14 @@ Both end in the same dueling heads, paper eq. 9::
 
     Q(s, a) = V(s) + (A(s, a) - mean_a' A(s, a'))
 
-- :class:`LinearQNet`: one trunk, flattened features (``D * H' * W'``, 4096 for 64 x 64) into
-  the heads: the paper's baseline "linear policy network".
+- :class:`LinearQNet`: one trunk, flattened features (``D * H' * W'``: 4096 for 64 x 64, 1024
+  for 32 x 32) into the heads: the paper's baseline "linear policy network" (whose
+  architecture the paper does not give; this one differs from the bilinear network only in
+  the bilinear part).
 - :class:`BilinearQNet`: streams A and B (two trunks, or one with ``shared_streams=True``),
   the outer product of their features at every location, average pooling over locations,
   signed square root and L2 normalisation (paper eq. 3-5 and Fig. 2), ``D_A * D_B`` features
-  (4096) into the heads.
+  (4096 at any image size) into the heads.
 
 The heads are one linear layer each by default (the paper: the feature is "linearly converted"
 to the state value and the action advantages); ``head_hidden`` adds a hidden ReLU layer.
@@ -56,7 +58,8 @@ _L2_EPS = 1e-12
 
 @dataclass(frozen=True)
 class QNetConfig:
-    """Options of a Q-network; the defaults are the paper's network (Fig. 2 and 3)."""
+    """Options of a Q-network; the defaults are the paper's network (Fig. 2 and 3, with the
+    ReLU, max pooling and epsilons the paper does not state: ``docs/paper-departures.md``)."""
 
     kind: QNetKind = 'bilinear'
     """``'bilinear'`` (the paper's proposal) or ``'linear'`` (its single-stream baseline)."""
@@ -67,7 +70,8 @@ class QNetConfig:
     adds a hidden ReLU layer of that width to each head (a departure from the paper)."""
     shared_streams: bool = False
     """Bilinear only. ``False``: streams A and B have their own weights (Fig. 2 draws two
-    policy networks). ``True``: one trunk feeds both sides of the outer product (symmetric
+    policy networks; sec. 2.1's "shared" network and eq. 9's single ``theta^bf`` leave it
+    ambiguous). ``True``: one trunk feeds both sides of the outer product (symmetric
     bilinear pooling, half the conv parameters and compute)."""
     sqrt_eps: float = 1e-8
     """Bilinear only. The ``eps`` of the signed square root ``sign(x)(sqrt(|x| + eps) -
@@ -141,9 +145,11 @@ def signed_sqrt(x: torch.Tensor, eps: float) -> torch.Tensor:
 def bilinear_pool(fa: torch.Tensor, fb: torch.Tensor) -> torch.Tensor:
     """Outer product of two feature maps at every location, averaged over locations.
 
-    This is eq. 3-4 with average pooling (Fig. 2) instead of eq. 4's sum: a constant factor
-    ``1 / (H W)``, which the L2 normalisation after the square root removes again, and which
-    keeps the magnitudes independent of the image size.
+    This is eq. 3-4 with average pooling (sec. 1, describing Fig. 2) instead of eq. 4's sum: a
+    constant factor ``1 / (H W)``, which the signed square root turns into ``1 / sqrt(H W)`` and
+    the L2 normalisation after it removes again (exactly for the plain square root, to within
+    ``sqrt_eps`` with :func:`signed_sqrt`), and which keeps the magnitudes independent of the
+    image size.
 
     :param fa: ``[B, M, H, W]`` features of stream A.
     :param fb: ``[B, N, H, W]`` features of stream B, same locations.

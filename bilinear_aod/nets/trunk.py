@@ -1,6 +1,6 @@
 """The convolutional trunk of the paper's Fig. 3 and the one place images become floats.
 
-Fig. 3 (Fang et al.), for a 64 x 64 x 3 input::
+Fig. 3 (Fang et al.), for a 64 x 64 x 3 input, as built here::
 
     conv 5x5/16 pad 2 -> ReLU -> maxpool 2    (32, 32, 16)
     conv 5x5/32 pad 2 -> ReLU -> maxpool 2    (16, 16, 32)
@@ -8,8 +8,11 @@ Fig. 3 (Fang et al.), for a 64 x 64 x 3 input::
     conv 3x3/64 pad 1 -> ReLU                 (8, 8, 64)
     conv 3x3/64 pad 1 -> ReLU                 (8, 8, 64)
 
-Kernels, padding and pooling are the paper's; the input size, the input channel count and the
-five filter counts are parameters (the filter counts so that tests can run a tiny trunk).
+Kernels, strides, padding, filter counts and the 2x2 stride-2 pooling are Fig. 3's. The ReLU
+and the *max* pooling are ours: Fig. 3 names no activation and writes only "Pool" (see
+``docs/paper-departures.md``). The input size, the input channel count and the five filter
+counts are parameters (the filter counts so that budgets and tests can run a narrow trunk); a
+32 x 32 input, as in the ``small`` and ``tiny`` budgets, ends at (4, 4, 64).
 """
 
 from __future__ import annotations
@@ -42,7 +45,8 @@ FIG3_LAYERS: tuple[ConvLayer, ...] = (
     ConvLayer(kernel=3, padding=1, pool=False),
     ConvLayer(kernel=3, padding=1, pool=False),
 )
-"""Kernels, padding and pooling of the five conv layers of Fig. 3."""
+"""Kernels, padding and pooling of the five conv layers of Fig. 3 (the pooling as max pooling,
+which Fig. 3 does not specify)."""
 
 FIG3_CHANNELS: tuple[int, ...] = (16, 32, 64, 64, 64)
 """Filter counts of the five conv layers of Fig. 3."""
