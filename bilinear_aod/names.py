@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
-__all__ = ['AOD_TASKS', 'BUDGET_NAMES', 'GRIDWORLD_TASKS', 'TASKS']
+__all__ = [
+    'AOD_TASKS',
+    'BASELINE_NAMES',
+    'BLIND_KINDS',
+    'BUDGET_NAMES',
+    'GRIDWORLD_TASKS',
+    'TASKS',
+]
 
 AOD_TASKS: tuple[str, ...] = ('aod-map', 'aod-mop1', 'aod-mop2')
 """Active object detection tasks, one per variant of the paper's Table 1."""
@@ -12,3 +19,7 @@ TASKS: tuple[str, ...] = AOD_TASKS + GRIDWORLD_TASKS
 """Every task name ``train`` accepts."""
 BUDGET_NAMES: tuple[str, ...] = ('paper', 'small', 'tiny')
 """Compute budgets of ``train`` and ``reproduce`` (see :mod:`bilinear_aod.experiments`)."""
+BLIND_KINDS: tuple[str, ...] = ('sweep', 'open-loop', 'open-loop-rot')
+"""Image-blind baselines (:mod:`bilinear_aod.envs.blind`), weakest first."""
+BASELINE_NAMES: tuple[str, ...] = ('oracle', 'random', *BLIND_KINDS)
+"""Every baseline policy of the AOD task, the bounds first."""

@@ -13,7 +13,7 @@ import pytest
 
 from bilinear_aod.detection import DetectorStub
 from bilinear_aod.scenes import load_dataset, load_scene
-from bilinear_aod.scenes.synth import TARGET_IDS, SynthConfig, generate_dataset
+from bilinear_aod.scenes.synth import TARGET_IDS, SynthConfig, generate_dataset, patch_places
 
 
 def _digest(root: Path) -> str:
@@ -69,14 +69,79 @@ def test_depth_is_consistent_with_the_camera(synth_root):
     assert 0.5 * dist < np.median(depth[hit]) < 1.5 * dist
 
 
-def test_every_scene_meets_the_identifiability_range(synth_root):
+def test_every_scene_meets_the_identifiability_ranges(synth_root):
     ds = load_dataset(synth_root)
     det = DetectorStub()
-    lo, hi = TINY_SYNTH.identifiable_range
+    lo_n, hi_n = TINY_SYNTH.map_patch_views
+    lo, hi = TINY_SYNTH.side_identifiable_range
     for scene in ds:
-        for target in ds.targets(scene.scene_id):
+        first, *others = ds.targets(scene.scene_id)
+        n = int(det.identifiable_mask(scene, first).sum())
+        assert lo_n <= n <= hi_n, (scene.scene_id, first, n)
+        for target in others:
             frac = det.identifiable_mask(scene, target).mean()
             assert lo <= frac <= hi, (scene.scene_id, target, frac)
+
+
+def test_version_1_still_meets_its_range(tmp_path):
+    cfg = SynthConfig(n_scenes=1, n_seen=1, image_size=32, azimuth_step_deg=20.0, version=1)
+    ds = load_dataset(generate_dataset(tmp_path, cfg, jobs=1, progress=False))
+    assert json.loads((ds.root / 'synth.json').read_text())['version'] == 1
+    det = DetectorStub()
+    lo, hi = cfg.identifiable_range
+    for scene in ds:
+        for target in ds.targets(scene.scene_id):
+            assert lo <= det.identifiable_mask(scene, target).mean() <= hi
+
+
+def test_patch_places_are_stratified():
+    places = patch_places(SynthConfig(n_scenes=20))
+    rows = np.bincount([r for r, _ in places], minlength=7)
+    assert rows.max() - rows.min() <= 1  # every elevation as often as the others, +-1
+    sectors = sorted(int(f // (2 * np.pi / 20)) for _, f in places)
+    assert sectors == list(range(20))  # one house facing per twentieth of the circle
+    assert places == patch_places(SynthConfig(n_scenes=20))
+    assert places != patch_places(SynthConfig(n_scenes=20, seed=1))
+
+
+def test_the_map_patch_faces_the_house_front(synth_root):
+    ds = load_dataset(synth_root)
+    det = DetectorStub()
+    places = patch_places(TINY_SYNTH)
+    for number, scene in enumerate(ds, start=1):
+        row, facing = places[number - 1]
+        (view,) = np.flatnonzero(det.identifiable_mask(scene, ds.targets(scene.scene_id)[0]))
+        v = scene.views[int(view)]
+        gap = (v.azimuth_deg - np.degrees(facing) + 180.0) % 360.0 - 180.0
+        assert abs(gap) <= 20.0, (scene.scene_id, v, np.degrees(facing))
+        assert abs(v.row - row) <= 1, (scene.scene_id, v, row)
+
+
+def test_full_masks_and_object_boxes(synth_root):
+    folder = synth_root / 'test_primesense' / '000001'
+    info = json.loads((folder / 'scene_gt_info.json').read_text())
+    checked = 0
+    for image_id in ('0', '40', '90'):
+        for inst, ann in enumerate(info[image_id]):
+            path = folder / 'mask' / f'{int(image_id):06d}_{inst:06d}.png'
+            if ann['px_count_all'] == 0:
+                assert not path.exists() and ann['bbox_obj'] == [-1, -1, -1, -1]
+                continue
+            whole = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) > 0
+            assert int(whole.sum()) == ann['px_count_all']
+            ys, xs = np.nonzero(whole)
+            assert ann['bbox_obj'] == [
+                int(xs.min()),
+                int(ys.min()),
+                int(xs.max() - xs.min() + 1),
+                int(ys.max() - ys.min() + 1),
+            ]
+            visib = folder / 'mask_visib' / f'{int(image_id):06d}_{inst:06d}.png'
+            if visib.exists():  # the visible part lies inside the whole silhouette
+                seen = cv2.imread(str(visib), cv2.IMREAD_GRAYSCALE) > 0
+                assert not (seen & ~whole).any()
+            checked += 1
+    assert checked > 10
 
 
 def test_same_seed_same_bytes_any_job_count(tmp_path):
@@ -112,3 +177,7 @@ def test_bad_settings():
         SynthConfig(n_scenes=2, n_seen=3)
     with pytest.raises(ValueError, match='identifiable_range'):
         SynthConfig(identifiable_range=(0.5, 0.2))
+    with pytest.raises(ValueError, match='version'):
+        SynthConfig(version=3)
+    with pytest.raises(ValueError, match='map_patch_views'):
+        SynthConfig(map_patch_views=(2, 1))

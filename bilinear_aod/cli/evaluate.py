@@ -9,6 +9,7 @@ from typing import Any
 
 from bilinear_aod.cli import CliError
 from bilinear_aod.cli._common import add_data_arg, add_json_arg, emit_json, jsonable
+from bilinear_aod.names import BASELINE_NAMES, BLIND_KINDS
 from bilinear_aod.paths import default_data_dir
 
 __all__ = ['register']
@@ -23,12 +24,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         'evaluate',
         help='SR and APL of a checkpoint or a baseline policy on a split',
         description='Run one episode from every start view of every scene of a split and '
-        'report the success rate (SR) and average path length (APL), with the oracle and '
-        'random policies beside a checkpoint.',
+        'report the success rate (SR) and average path length (APL), with the oracle, random '
+        'and image-blind baselines (fitted on the seen split) beside a checkpoint.',
     )
     who = p.add_mutually_exclusive_group(required=True)
     who.add_argument('--checkpoint', type=Path, help='run folder or checkpoint file')
-    who.add_argument('--policy', choices=('oracle', 'random'), help='a baseline policy')
+    who.add_argument(
+        '--policy',
+        choices=BASELINE_NAMES,
+        help='a baseline policy: oracle, random, or an image-blind one fitted on the seen '
+        'split (sweep, open-loop, open-loop-rot)',
+    )
     add_data_arg(p)
     p.add_argument('--split', default='unseen', choices=('seen', 'unseen', 'all'))
     p.add_argument(
@@ -40,7 +46,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--image-size', type=int, default=None, help='observation side (default 64)')
     p.add_argument('--seed', type=int, default=0, help='seed of the random policy (default 0)')
     p.add_argument(
-        '--no-baselines', action='store_true', help='with --checkpoint: skip oracle and random'
+        '--no-baselines',
+        action='store_true',
+        help='with --checkpoint: skip the oracle, random and blind baselines',
     )
     p.add_argument(
         '--out', type=Path, default=None, help='folder for eval.json, eval.md, trajectories.png'
@@ -56,6 +64,7 @@ def _variant_of_task(task: str) -> str | None:
 def _run(args: argparse.Namespace) -> int:
     from bilinear_aod.envs import make_aod_env
     from bilinear_aod.envs.baselines import QPolicy, make_baseline
+    from bilinear_aod.envs.blind import split_tasks
     from bilinear_aod.evaluate import evaluate, markdown_table
     from bilinear_aod.scenes.dataset import load_dataset
 
@@ -91,10 +100,15 @@ def _run(args: argparse.Namespace) -> int:
             n_actions=int(env.action_space.n),
         )
         policies.append(('checkpoint', QPolicy(greedy)))
-        if not args.no_baselines:
-            policies += [(n, make_baseline(n, env, args.seed)) for n in ('oracle', 'random')]
+        names = () if args.no_baselines else BASELINE_NAMES
     else:
-        policies.append((args.policy, make_baseline(args.policy, env, args.seed)))
+        names = (args.policy,)
+    fit_on = None
+    if any(n in BLIND_KINDS for n in names):
+        if not dataset.splits.get('seen'):
+            raise CliError(f'{dataset.root} has no seen split to fit the blind baselines on')
+        fit_on = split_tasks(dataset, 'seen', env.config)
+    policies += [(n, make_baseline(n, env, args.seed, fit_on)) for n in names]
     results = [
         evaluate(env, pol, split=args.split, seed=args.seed, progress=not args.json)
         for _, pol in policies

@@ -1,19 +1,26 @@
-"""Baseline policies of the AOD task: the oracle and the uniform random policy.
+"""Baseline policies of the AOD task: the oracle, the uniform random policy, the blind ones.
 
 A policy here is anything with ``act(obs, info) -> int`` and ``reset(seed)``; learned
 policies (:mod:`bilinear_aod.agents`) have the same shape. The oracle reads the true task state
-from the env (it is the upper bound, not a fair player); the random policy ignores the input.
+from the env (it is the upper bound, not a fair player); the random policy ignores the input;
+the image-blind baselines of :mod:`bilinear_aod.envs.blind` (``sweep``, ``open-loop``,
+``open-loop-rot``) are fitted on the seen scenes and know only the start view and the step.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from bilinear_aod.envs.aod import AODEnv
+from bilinear_aod.envs.blind import BlindPolicy, fit_blind
+from bilinear_aod.names import BASELINE_NAMES as BASELINES
+from bilinear_aod.names import BLIND_KINDS
+from bilinear_aod.task import SceneTask
 
-__all__ = ['OraclePolicy', 'Policy', 'QPolicy', 'RandomPolicy', 'make_baseline']
+__all__ = ['BASELINES', 'OraclePolicy', 'Policy', 'QPolicy', 'RandomPolicy', 'make_baseline']
 
 
 @runtime_checkable
@@ -109,17 +116,28 @@ class QPolicy:
         return np.asarray(self.greedy.q_values(obs))
 
 
-def make_baseline(name: str, env: AODEnv, seed: int | None = None) -> Policy:
+def make_baseline(
+    name: str,
+    env: AODEnv,
+    seed: int | None = None,
+    fit_on: Sequence[SceneTask] | None = None,
+) -> Policy:
     """A baseline policy by name.
 
-    :param name: ``oracle`` or ``random``.
+    :param name: one of :data:`BASELINES`.
     :param env: the env it acts in.
     :param seed: seed (random policy).
+    :param fit_on: the seen scenes' tasks a blind baseline is fitted on (required for them;
+        :func:`bilinear_aod.envs.blind.split_tasks` makes them).
     :return: the policy.
-    :raises ValueError: for another name.
+    :raises ValueError: for another name, or a blind baseline without ``fit_on``.
     """
     if name == 'oracle':
         return OraclePolicy(env)
     if name == 'random':
         return RandomPolicy(int(env.action_space.n), seed)
-    raise ValueError(f"unknown baseline {name!r}; expected 'oracle' or 'random'")
+    if name in BLIND_KINDS:
+        if not fit_on:
+            raise ValueError(f'the blind baseline {name!r} needs the seen scenes to fit on')
+        return BlindPolicy(fit_blind(name, fit_on))
+    raise ValueError(f'unknown baseline {name!r}; expected one of {BASELINES}')

@@ -187,6 +187,22 @@ class RenderedView:
     """Per object, pixels of its whole silhouette (as if nothing occluded it)."""
     visible_count: np.ndarray
     """Per object, visible pixels."""
+    full_masks: tuple[tuple[int, int, np.ndarray] | None, ...] = ()
+    """Per object, its whole silhouette as ``(y0, x0, mask)``: a bool mask of the image
+    rectangle starting at row ``y0``, column ``x0`` (``None`` where it is out of view); empty
+    for visibility-only renders."""
+
+    def full_mask(self, index: int) -> np.ndarray:
+        """The whole (unoccluded) silhouette of object ``index`` as an image-sized bool mask.
+
+        :param index: the object's index in the render's list.
+        :return: ``(H, W)`` bool array.
+        """
+        out = np.zeros(self.label.shape, dtype=bool)
+        if index < len(self.full_masks) and self.full_masks[index] is not None:
+            y0, x0, m = self.full_masks[index]
+            out[y0 : y0 + m.shape[0], x0 : x0 + m.shape[1]] = m
+        return out
 
     def visib_fract(self) -> np.ndarray:
         """Per object, visible over whole silhouette pixels (0 where it is out of view)."""
@@ -318,6 +334,7 @@ def render(
     prim = np.full((h, w), -1, dtype=np.int32)  # global index of the visible primitive
     full = np.zeros(len(objects), dtype=np.int64)
     first = np.concatenate([[0], np.cumsum(n_parts)])
+    silhouettes: list[tuple[int, int, np.ndarray] | None] = [None] * len(objects)
     roi = (0, h, 0, w)
     if only is not None:
         rects = [r for i in only for r in (_clip(q, roi) for q in part_rects[i]) if r is not None]
@@ -357,7 +374,10 @@ def render(
                 closer = t < sub_t
                 sub_t[closer] = t[closer]
                 p_o[py0 - y0 : py1 - y0, px0 - x0 : px1 - x0][closer] = first[i] + j
-        full[i] = int(np.isfinite(t_o).sum())
+        inside = np.isfinite(t_o)
+        full[i] = int(inside.sum())
+        if shade:
+            silhouettes[i] = (y0, x0, inside)
         z_sub = zbuf[y0:y1, x0:x1]
         closer = t_o < z_sub
         z_sub[closer] = t_o[closer]
@@ -390,7 +410,7 @@ def render(
             n_hit[sel] = _normals(parts[g], pts[sel])
         normal[hit] = n_hit
         rgb = _shade(objects, label, normal, tx, ty, look, rng)
-    return RenderedView(rgb, depth, label, full, counts.astype(np.int64))
+    return RenderedView(rgb, depth, label, full, counts.astype(np.int64), tuple(silhouettes))
 
 
 def _shade(

@@ -48,8 +48,8 @@ SOURCE_AZIMUTH_STEP_DEG = 5.0
 """Azimuth spacing of the generated images, as in T-LESS."""
 SPLIT_DIR = 'test_primesense'
 """Name of the split folder the scenes are written into, as in T-LESS."""
-GENERATOR_VERSION = 1
-"""Bumped whenever the same seed would give different bytes."""
+GENERATOR_VERSION = 2
+"""Bumped whenever the same seed would give different bytes (the default layout version)."""
 
 # Local parts per object id: (kind, x, y, z0, z1, sx, sy, yaw) in mm, model origin on the table.
 _Part = tuple[str, float, float, float, float, float, float, float]
@@ -107,6 +107,10 @@ class SynthConfig:
 
     n_scenes: int = 20
     """Number of scenes."""
+    version: int = 2
+    """Layout generator: 2 (default) puts the MAP target in a closed house seen through one
+    opening, so that it is identified from a small patch of views anywhere on the hemisphere;
+    1 is the first generator (panels and canopies; image-blind rules solve it)."""
     seed: int = 0
     """Master seed: the same seed gives the same bytes."""
     image_size: int = 128
@@ -138,6 +142,13 @@ class SynthConfig:
     """Image side of the low-resolution renders that check a layout."""
     max_attempts: int = 400
     """Layouts drawn per scene before giving up."""
+    map_patch_views: tuple[int, int] = (1, 1)
+    """Version 2: accepted number of grid views from which the MAP target is identified."""
+    side_identifiable_range: tuple[float, float] = (0.06, 0.30)
+    """Version 2: accepted fraction of grid views from which each other target is identified."""
+    opening_margin_mm: tuple[float, float] = (-8.0, -3.0)
+    """Version 2: range of the slack of the house's opening around the target's line of sight
+    (negative: the opening is a little smaller than the target seen through it)."""
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     """Detector whose verdicts the layout check uses."""
     look: Look = field(default_factory=Look)
@@ -152,9 +163,15 @@ class SynthConfig:
             raise ValueError(f'azimuth_step_deg must be 5, 10 or 20, got {self.azimuth_step_deg}')
         if self.image_size < 16:
             raise ValueError(f'image_size must be >= 16, got {self.image_size}')
-        lo, hi = self.identifiable_range
-        if not 0.0 <= lo < hi <= 1.0:
-            raise ValueError(f'identifiable_range must be 0 <= lo < hi <= 1, got {lo}, {hi}')
+        if self.version not in (1, 2):
+            raise ValueError(f'version must be 1 or 2, got {self.version}')
+        for name in ('identifiable_range', 'side_identifiable_range'):
+            lo, hi = getattr(self, name)
+            if not 0.0 <= lo < hi <= 1.0:
+                raise ValueError(f'{name} must be 0 <= lo < hi <= 1, got {lo}, {hi}')
+        lo_n, hi_n = self.map_patch_views
+        if not 1 <= lo_n <= hi_n:
+            raise ValueError(f'map_patch_views must be 1 <= lo <= hi, got {lo_n}, {hi_n}')
 
 
 class SynthError(SceneError):
@@ -221,11 +238,20 @@ def _overlaps(obj: SceneObject, others: list[SceneObject], gap: float = 4.0) -> 
 
 
 def _target_group(
-    rng: np.random.Generator, cfg: SynthConfig, target: int, tx: float, ty: float
+    rng: np.random.Generator,
+    cfg: SynthConfig,
+    target: int,
+    tx: float,
+    ty: float,
+    open_center: float | None = None,
 ) -> list[SceneObject] | None:
-    """A target with the panels around its closed side and maybe a canopy over it."""
+    """A target with the panels around its closed side and maybe a canopy over it.
+
+    :param open_center: azimuth the open side faces (drawn uniformly when ``None``).
+    """
     group = [_place(target, tx, ty, rng.uniform(0, 2 * math.pi))]
-    open_center = rng.uniform(0, 2 * math.pi)
+    if open_center is None:
+        open_center = rng.uniform(0, 2 * math.pi)
     open_width = math.radians(rng.uniform(*cfg.open_sector_deg))
     closed = 2 * math.pi - open_width
     n_panels = max(1, math.ceil(closed / math.radians(100)))
@@ -248,6 +274,230 @@ def _target_group(
         psi = open_center + math.pi + rng.uniform(-0.4, 0.4)
         group.append(_place(13, tx, ty, psi + math.pi))
     return group
+
+
+# -- version 2: the MAP target in a house with one opening ---------------------------------
+
+HOUSE_FRONT_ID = 15
+"""The house's front wall (light grey): it faces the side the opening looks out to."""
+HOUSE_BODY_ID = 16
+"""The rest of the house (dark grey): back and side walls and the roof."""
+PROCEDURAL_OBJECTS: dict[int, tuple[str, float]] = {
+    HOUSE_FRONT_ID: ('house front wall (sized per scene)', 0.86),
+    HOUSE_BODY_ID: ('house walls and roof (sized per scene)', 0.38),
+}
+"""Objects whose parts are drawn per scene: id -> (name, grey level)."""
+_WALL_MM = 3.0
+"""Half thickness of the house's walls and roof."""
+_TARGET_RADIUS_MM = 23.0
+"""Radius of the MAP target's footprint (its cap box reaches 23 mm from its axis)."""
+_TARGET_HEIGHT_MM = 56.0
+"""Height of the MAP target."""
+_WINDOW_ROWS = (0, 1, 2, 3, 4)
+"""Grid rows (elevations) served by a window in the front wall; higher rows by the roof."""
+
+
+@dataclass(frozen=True)
+class _House:
+    """A house on the table: centre, facing, half extents and its opening."""
+
+    x: float
+    y: float
+    facing: float
+    """Azimuth the front wall (and the opening) faces, radians."""
+    half_depth: float
+    half_width: float
+    height: float
+    window: tuple[float, float, float, float] | None
+    """Front-wall opening ``(y0, y1, z0, z1)`` in the house frame, or ``None``."""
+    skylight: tuple[float, float, float, float] | None
+    """Roof opening ``(x0, x1, y0, y1)`` in the house frame, or ``None``."""
+
+    def world(self, lx: float, ly: float) -> tuple[float, float]:
+        """World coordinates of a point given in the house frame (x towards the front)."""
+        c, s = math.cos(self.facing), math.sin(self.facing)
+        return self.x + c * lx - s * ly, self.y + s * lx + c * ly
+
+    def box(self, x0: float, x1: float, y0: float, y1: float, z0: float, z1: float) -> Primitive:
+        """An upright box spanning the given ranges of the house frame."""
+        cx, cy = self.world((x0 + x1) / 2, (y0 + y1) / 2)
+        return Primitive('box', cx, cy, z0, z1, abs(x1 - x0) / 2, abs(y1 - y0) / 2, self.facing)
+
+    def objects(self) -> list[SceneObject]:
+        """The front wall and the body as two scene objects."""
+        D, W, H, t = self.half_depth, self.half_width, self.height, _WALL_MM
+        fx0, fx1 = D - t, D + t
+        if self.window is None:
+            front = [self.box(fx0, fx1, -W - t, W + t, 0.0, H)]
+        else:
+            y0, y1, z0, z1 = self.window
+            front = [
+                self.box(fx0, fx1, -W - t, y0, 0.0, H),
+                self.box(fx0, fx1, y1, W + t, 0.0, H),
+                self.box(fx0, fx1, y0, y1, z1, H),
+            ]
+            if z0 > 0.5:
+                front.append(self.box(fx0, fx1, y0, y1, 0.0, z0))
+        body = [
+            self.box(-D - t, -D + t, -W - t, W + t, 0.0, H),
+            self.box(-D + t, D - t, W - t, W + t, 0.0, H),
+            self.box(-D + t, D - t, -W - t, -W + t, 0.0, H),
+        ]
+        rx0, rx1, ry0, ry1 = -D - t, D + t, -W - t, W + t
+        if self.skylight is None:
+            body.append(self.box(rx0, rx1, ry0, ry1, H, H + 2 * t))
+        else:
+            x0, x1, y0, y1 = self.skylight
+            body += [
+                self.box(rx0, x0, ry0, ry1, H, H + 2 * t),
+                self.box(x1, rx1, ry0, ry1, H, H + 2 * t),
+                self.box(x0, x1, ry0, y0, H, H + 2 * t),
+                self.box(x0, x1, y1, ry1, H, H + 2 * t),
+            ]
+        return [
+            SceneObject(oid, tuple(parts), PROCEDURAL_OBJECTS[oid][1], self.x, self.y, self.facing)
+            for oid, parts in ((HOUSE_FRONT_ID, front), (HOUSE_BODY_ID, body))
+        ]
+
+    @property
+    def radius(self) -> float:
+        """Radius of a disc on the table that holds the house."""
+        return math.hypot(self.half_depth, self.half_width) + 2 * _WALL_MM
+
+
+def _house_group(
+    rng: np.random.Generator, cfg: SynthConfig, row: int, facing: float
+) -> tuple[_House, list[SceneObject]]:
+    """The MAP target in a house whose one opening shows it from grid row ``row`` only.
+
+    Rows up to the last of :data:`_WINDOW_ROWS` are served by a window in the front wall
+    (sill and lintel at the heights where rays from that elevation meet the target), higher
+    rows by a skylight in the roof, set towards the front by as much as the rays from that
+    elevation lean. The opening's slack is drawn from ``cfg.opening_margin_mm``.
+    """
+    theta = math.radians(ELEVATIONS_DEG[row])
+    tan = math.tan(theta)
+    r, ht, t = _TARGET_RADIUS_MM, _TARGET_HEIGHT_MM, _WALL_MM
+    mu = rng.uniform(*cfg.opening_margin_mm)
+    ly = rng.uniform(-8.0, 8.0)
+    W = rng.uniform(50.0, 64.0)
+    if row in _WINDOW_ROWS:
+        # The target's depth behind the front wall is (nearly) fixed, so the window's height
+        # on the wall says which row it serves: the cue a seeing policy can read.
+        d_front = rng.uniform(58.0, 62.0)  # target's front face to the wall's outer plane
+        D = max(rng.uniform(45.0, 60.0), (d_front + 2 * r + 2 * t + 6.0) / 2 + 2.0)
+        lx = D + t - d_front - r
+        z0 = max(0.0, (d_front - 2 * t) * tan - mu)
+        z1 = ht + (d_front + 2 * r) * tan + mu
+        H = z1 + rng.uniform(10.0, 24.0)
+        house = _House(0.0, 0.0, facing, D, W, H, (ly - r - mu, ly + r + mu, z0, z1), None)
+    else:
+        H = ht + rng.uniform(136.0, 144.0)  # fixed height: the skylight's place says the row
+        D0 = rng.uniform(45.0, 58.0)
+        lean_lo, lean_hi = (H - ht) / tan, (H + 2 * t) / tan
+        D = max(D0, (2 * r + lean_hi + 4 * t + 8.0) / 2 + 2.0)
+        lx = -D + t + 6.0 + r
+        sky = (lx - r + lean_lo - mu, lx + r + lean_hi + mu, ly - r - mu, ly + r + mu)
+        house = _House(0.0, 0.0, facing, D, W, H, None, sky)
+    # Jitter the house's place on the table a little; the target moves with it.
+    jx, jy = rng.uniform(-15.0, 15.0, size=2)
+    house = _House(
+        jx,
+        jy,
+        facing,
+        house.half_depth,
+        house.half_width,
+        house.height,
+        house.window,
+        house.skylight,
+    )
+    tx, ty = house.world(lx, ly)
+    target = _place(TARGET_IDS[0], tx, ty, rng.uniform(0, 2 * math.pi))
+    return house, [target, *house.objects()]
+
+
+@cache
+def patch_places(cfg: SynthConfig) -> tuple[tuple[int, float], ...]:
+    """Version 2: the grid row and the facing (radians) of each scene's house, scene 1 first.
+
+    Drawn for the whole set at once and stratified: the rows are a shuffled balanced list
+    (each row as often as the others, give or take one), the facings one per equal sector of
+    azimuth, shuffled, jittered inside the sector. So every scene's patch is at a new place,
+    and no split holds copies of another's arrangement. Drawn apart from the layout draws:
+    redrawing a place after a failed check would favour the rows whose geometry passes more
+    often, and a blind policy would learn where to look.
+
+    :param cfg: settings (``n_scenes`` and ``seed``).
+    :return: ``(row, facing)`` per scene.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2]))
+    n, n_rows = cfg.n_scenes, len(ELEVATIONS_DEG)
+    rounds = -(-n // n_rows)
+    rows = rng.permutation(np.concatenate([rng.permutation(n_rows) for _ in range(rounds)])[:n])
+    sectors = rng.permutation(n)
+    facings = (sectors + rng.uniform(0.1, 0.9, size=n)) * (2 * math.pi / n)
+    return tuple((int(r), float(f)) for r, f in zip(rows, facings))
+
+
+def _count_identified(
+    objects: list[SceneObject], cfg: SynthConfig, sid: str, target: int, size: int | None = None
+) -> int:
+    return round(identifiable_fractions(objects, cfg, sid, size, targets=(target,))[target] * 126)
+
+
+def layout_scene_v2(
+    rng: np.random.Generator,
+    cfg: SynthConfig,
+    sid: str,
+    row: int,
+    facing: float,
+    tries: int = 40,
+) -> tuple[list[SceneObject], _House] | None:
+    """Draw the house with the MAP target, then the other targets beside its front.
+
+    The house faces a uniformly drawn azimuth and its opening serves a uniformly drawn grid
+    row, so the patch of views that identify the MAP target can be anywhere on the
+    hemisphere. The other targets stand with their panels (as in version 1) to either side
+    of the house's front, their open sides turned roughly the same way, so that a path to the
+    patch passes the views that identify them.
+
+    :param rng: the scene's generator.
+    :param cfg: settings.
+    :param sid: scene id (seeds the detector noise of the checks).
+    :param row: the grid row the house's opening serves.
+    :param facing: the azimuth the house's front faces, radians.
+    :param tries: draws per group.
+    :return: the objects (targets first) and the house, or ``None``.
+    """
+    lo_n, hi_n = cfg.map_patch_views
+    for _ in range(tries):
+        house, group = _house_group(rng, cfg, row, facing)
+        if lo_n <= _count_identified(group, cfg, sid, TARGET_IDS[0]) <= hi_n:
+            break
+    else:
+        return None
+    placed = list(group)
+    lo, hi = cfg.side_identifiable_range
+    for k, target in enumerate(TARGET_IDS[1:]):
+        side = 1.0 if k == 0 else -1.0
+        for _ in range(tries):
+            ang = facing + side * math.radians(rng.uniform(50.0, 80.0))
+            dist = house.radius + rng.uniform(50.0, 75.0)
+            tx, ty = house.x + dist * math.cos(ang), house.y + dist * math.sin(ang)
+            sub = _target_group(
+                rng, cfg, target, tx, ty, open_center=facing + rng.uniform(-0.5, 0.5)
+            )
+            if sub is None or any(_overlaps(o, placed + sub[:i]) for i, o in enumerate(sub)):
+                continue
+            frac = identifiable_fractions(placed + sub, cfg, sid, targets=(target,))[target]
+            if lo <= frac <= hi:
+                placed.extend(sub)
+                break
+        else:
+            return None
+    # Targets first, in id order (the loader and the BOP files do not care; reports do).
+    order = sorted(placed, key=lambda o: (o.obj_id not in TARGET_IDS, o.obj_id))
+    return order, house
 
 
 def layout_scene(
@@ -287,13 +537,19 @@ def layout_scene(
 
 
 def add_clutter(
-    rng: np.random.Generator, cfg: SynthConfig, targets: list[SceneObject]
+    rng: np.random.Generator,
+    cfg: SynthConfig,
+    targets: list[SceneObject],
+    keep_out: tuple[float, float, float] | None = None,
+    reach_mm: float = 170.0,
 ) -> list[SceneObject]:
     """Scatter the other objects of the library around the target groups.
 
     :param rng: the scene's generator.
     :param cfg: settings.
     :param targets: the target groups from :func:`layout_scene`.
+    :param keep_out: a disc ``(x, y, radius)`` left free (the house of version 2).
+    :param reach_mm: the clutter stands within this distance of the table centre.
     :return: all objects, targets first.
     """
     placed = list(targets)
@@ -301,9 +557,14 @@ def add_clutter(
     for _ in range(n):
         for _try in range(30):
             obj_id = int(rng.choice(_DISTRACTOR_IDS))
-            r = 170.0 * math.sqrt(rng.uniform(0.05, 1.0))
+            r = reach_mm * math.sqrt(rng.uniform(0.05, 1.0))
             a = rng.uniform(0, 2 * math.pi)
-            cand = _place(obj_id, r * math.cos(a), r * math.sin(a), rng.uniform(0, 2 * math.pi))
+            cx, cy = r * math.cos(a), r * math.sin(a)
+            if keep_out is not None and math.hypot(cx - keep_out[0], cy - keep_out[1]) < (
+                keep_out[2] + 30.0
+            ):
+                continue
+            cand = _place(obj_id, cx, cy, rng.uniform(0, 2 * math.pi))
             if not _overlaps(cand, placed):
                 placed.append(cand)
                 break
@@ -377,9 +638,14 @@ def identifiable_fractions(
 
 def _accept(objects: list[SceneObject], cfg: SynthConfig, sid: str) -> bool:
     # At full resolution: the low-resolution checks of the groups only approximate it.
-    lo, hi = cfg.identifiable_range
     fracs = identifiable_fractions(objects, cfg, sid, size=cfg.image_size)
-    return all(lo <= f <= hi for f in fracs.values())
+    if cfg.version == 1:
+        lo, hi = cfg.identifiable_range
+        return all(lo <= f <= hi for f in fracs.values())
+    lo_n, hi_n = cfg.map_patch_views
+    lo, hi = cfg.side_identifiable_range
+    first, *others = TARGET_IDS
+    return lo_n <= round(fracs[first] * 126) <= hi_n and all(lo <= fracs[t] <= hi for t in others)
 
 
 def _rot(yaw: float) -> np.ndarray:
@@ -393,7 +659,7 @@ def _fmt(values: np.ndarray, digits: int) -> list[float]:
 
 def _write_scene(folder: Path, objects: list[SceneObject], cfg: SynthConfig, number: int) -> None:
     """Render all 504 views of a layout and write the BOP scene folder."""
-    for sub in ('rgb', 'depth', 'mask_visib'):
+    for sub in ('rgb', 'depth', 'mask', 'mask_visib'):
         (folder / sub).mkdir(parents=True, exist_ok=True)
     noise = np.random.default_rng(np.random.SeedSequence([cfg.seed, number, 1]))
     depth_scale = 0.1
@@ -421,31 +687,23 @@ def _write_scene(folder: Path, objects: list[SceneObject], cfg: SynthConfig, num
                 {'cam_R_m2c': _fmt(R_m2c, 8), 'cam_t_m2c': _fmt(t_m2c, 4), 'obj_id': obj.obj_id}
             )
             mask = view.label == inst
-            rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-            bbox = (
-                [
-                    int(cols[0]),
-                    int(rows[0]),
-                    int(cols[-1] - cols[0] + 1),
-                    int(rows[-1] - rows[0] + 1),
-                ]
-                if rows.size
-                else [-1, -1, -1, -1]
-            )
+            whole = view.full_mask(inst)
             info.append(
                 {
-                    'bbox_visib': bbox,
+                    'bbox_obj': _bbox(whole),
+                    'bbox_visib': _bbox(mask),
                     'px_count_all': int(view.full_count[inst]),
                     'px_count_valid': int(view.full_count[inst]),
                     'px_count_visib': int(view.visible_count[inst]),
                     'visib_fract': round(float(frac[inst]), 6),
                 }
             )
-            if rows.size:  # no file for an instance with no visible pixel (the loader knows)
-                cv2.imwrite(
-                    str(folder / 'mask_visib' / f'{name}_{inst:06d}.png'),
-                    mask.astype(np.uint8) * 255,
-                )
+            # BOP names; no file for an empty mask (out of view, or hidden: the loader knows).
+            for sub, m in (('mask', whole), ('mask_visib', mask)):
+                if m.any():
+                    cv2.imwrite(
+                        str(folder / sub / f'{name}_{inst:06d}.png'), m.astype(np.uint8) * 255
+                    )
         gts[str(image_id)] = gt
         infos[str(image_id)] = info
     for fname, data in (
@@ -454,6 +712,14 @@ def _write_scene(folder: Path, objects: list[SceneObject], cfg: SynthConfig, num
         ('scene_gt_info.json', infos),
     ):
         (folder / fname).write_text(_dump_per_image(data))
+
+
+def _bbox(mask: np.ndarray) -> list[int]:
+    """BOP box ``[x, y, w, h]`` of a mask's pixels, ``[-1, -1, -1, -1]`` for an empty mask."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if not rows.size:
+        return [-1, -1, -1, -1]
+    return [int(cols[0]), int(rows[0]), int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1)]
 
 
 def _dump_per_image(data: dict[str, object]) -> str:
@@ -470,16 +736,23 @@ def _make_scene(args: tuple[SynthConfig, int, str]) -> dict[str, object]:
     os.environ.setdefault('OMP_NUM_THREADS', '1')
     sid = scene_id(number)
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, number]))
+    row, facing = patch_places(cfg)[number - 1]
     attempt = 0
     while attempt < cfg.max_attempts:
         attempt += 1
-        groups = layout_scene(rng, cfg, sid)
-        if groups is None:
-            continue
-        objects = next(
-            (o for o in (add_clutter(rng, cfg, groups) for _ in range(4)) if _accept(o, cfg, sid)),
-            None,
-        )
+        if cfg.version == 1:
+            groups = layout_scene(rng, cfg, sid)
+            if groups is None:
+                continue
+            draws = (add_clutter(rng, cfg, groups) for _ in range(4))
+        else:
+            drawn = layout_scene_v2(rng, cfg, sid, row, facing)
+            if drawn is None:
+                continue
+            groups, house = drawn
+            keep = (house.x, house.y, house.radius)
+            draws = (add_clutter(rng, cfg, groups, keep, reach_mm=230.0) for _ in range(4))
+        objects = next((o for o in draws if _accept(o, cfg, sid)), None)
         if objects is not None:
             break
     else:
@@ -573,7 +846,7 @@ def generate_dataset(
     }
     meta = {
         'generator': 'bilinear_aod.scenes.synth',
-        'version': GENERATOR_VERSION,
+        'version': cfg.version,
         'config': asdict(cfg),
     }
     for name, data in (
