@@ -106,6 +106,9 @@ class Budget:
     the one evaluated (``None``: evaluate the last checkpoint)."""
     select_episodes: int = 100
     """Episodes of each model-selection evaluation."""
+    probe_epochs: int = 40
+    """Training epochs of the vision probe that ``reproduce table1`` reports beside the
+    networks (behaviour cloning of the oracle, :mod:`bilinear_aod.probe`)."""
     data_scenes: int | None = None
     """``reproduce`` on a fresh synthetic set of this many scenes (``None``: the given data)."""
     data_image_size: int = 128
@@ -185,6 +188,7 @@ BUDGETS: dict[str, Budget] = {
         seeds=(0, 1, 2),
         eval_scenes=3,
         eval_stride=4,
+        probe_epochs=3,
         data_scenes=4,
         data_image_size=64,
         notes='32 px images, narrow streams (4-8 channels), 150 episodes, batch 16, one '

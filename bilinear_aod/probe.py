@@ -61,6 +61,7 @@ from bilinear_aod.envs.observation import make_observation
 from bilinear_aod.evaluate import EvalResult, evaluate
 from bilinear_aod.nets.trunk import preprocess_obs
 from bilinear_aod.scenes.dataset import Dataset
+from bilinear_aod.scenes.grid import DIRECTIONS
 from bilinear_aod.task import UNREACHABLE, SceneTask
 
 __all__ = [
@@ -124,6 +125,11 @@ class ProbeConfig:
     max_seconds: float = 300.0
     """Training time budget, seconds: training stops after the batch that exceeds it (a run
     cut short by it depends on the machine's speed, so is not reproducible)."""
+    mirror: bool = True
+    """Augmentation: each training image is flipped left-right with probability 1/2, with the
+    left and right actions of its label swapped. A mirrored scene is a scene of the same
+    kind (the light comes from the other side); it doubles the arrangements the probe sees
+    and asks it to read the direction from the image, not to remember the scene."""
     brightness_jitter: float = 0.0
     """Augmentation: each training image is multiplied by a factor drawn uniformly from
     ``[1 - j, 1 + j]`` (then clipped to ``[0, 1]``); 0 (the default) turns it off. No flips or
@@ -462,6 +468,19 @@ def probe_accuracy(net: ProbeNet, samples: ProbeSamples) -> float:
     return float(samples.optimal[np.arange(len(samples)), pred].mean())
 
 
+def mirrored_actions(n_actions: int) -> np.ndarray:
+    """For each action id, the id of its mirror image (left and right swapped).
+
+    :param n_actions: size of the action space (4 directions x step sizes).
+    :return: the permutation, an involution.
+    """
+    steps = n_actions // len(DIRECTIONS)
+    swap = {DIRECTIONS.index('left'): DIRECTIONS.index('right')}
+    swap.update({v: k for k, v in swap.items()})
+    perm = [swap.get(a // steps, a // steps) * steps + a % steps for a in range(n_actions)]
+    return np.asarray(perm, dtype=np.int64)
+
+
 def train_probe(
     samples: ProbeSamples, config: ProbeConfig = ProbeConfig(), progress: bool = False
 ) -> TrainedProbe:
@@ -480,6 +499,7 @@ def train_probe(
             f'image_size {config.image_size}'
         )
     images = torch.from_numpy(samples.images)
+    mirror_perm = torch.from_numpy(mirrored_actions(samples.n_actions))
     flags = torch.from_numpy(samples.flags)
     targets = torch.from_numpy(samples.targets)
     # Batches are of images; each brings all its samples (its found masks, for MOP), so its
@@ -513,8 +533,13 @@ def train_probe(
                     scale = 1 - j + 2 * j * torch.rand(len(batch), 1, 1, 1, generator=gen)
                     x = (x * scale).clamp_(0.0, 1.0)
                 rows_t = torch.from_numpy(rows)
+                target = targets[rows_t]
+                if config.mirror:
+                    flip = torch.rand(len(batch), generator=gen) < 0.5
+                    x = torch.where(flip[:, None, None, None], x.flip(-1), x)
+                    target = torch.where(flip[local][:, None], target[:, mirror_perm], target)
                 logits = net(x, flags[rows_t], local)
-                loss = -(targets[rows_t] * F.log_softmax(logits, dim=1)).sum(dim=1).mean()
+                loss = -(target * F.log_softmax(logits, dim=1)).sum(dim=1).mean()
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()

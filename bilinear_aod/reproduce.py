@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from bilinear_aod.experiments import Budget, env_factory, make_env, task_family
+from bilinear_aod.names import BASELINE_NAMES, BLIND_KINDS
 from bilinear_aod.scenes.dataset import Dataset, load_dataset
 
 __all__ = ['PAPER_TABLE1', 'bootstrap_ci', 'reproduce_fig5', 'reproduce_table1']
@@ -198,6 +199,44 @@ def _prepare_data(budget: Budget, data: str | Path | None, out: Path) -> Dataset
     return load_dataset(data)
 
 
+def _probe(variant: str, dataset: Dataset, budget: Budget, folder: Path) -> dict[str, Any]:
+    """The vision probe's per-episode outcomes on seen and unseen scenes, cached in ``folder``.
+
+    MOP2 shares MOP1's probe: the boxes change the networks' input, not the task, and the
+    probe already gets the found flags (privileged input, said in the report).
+    """
+    from bilinear_aod.probe import ProbeConfig, run_probe
+
+    probe_variant = 'mop1' if variant == 'mop2' else variant
+    cache = folder / f'{probe_variant}.json'
+    if cache.is_file():
+        return json.loads(cache.read_text())
+    res = run_probe(
+        dataset,
+        probe_variant,
+        ProbeConfig(image_size=budget.image_size, epochs=budget.probe_epochs),
+    )
+    out = {
+        split: {
+            **r.summary(),
+            'success': [int(e.success) for e in r.episodes],
+            'length': [e.path_length for e in r.episodes],
+        }
+        for split, r in (('seen', res.seen), ('unseen', res.unseen))
+    }
+    out['train_seconds'] = res.train_seconds
+    folder.mkdir(parents=True, exist_ok=True)
+    cache.write_text(json.dumps(out) + '\n')
+    return out
+
+
+def _best_blind(rows: list[dict[str, Any]], variant: str) -> dict[str, Any]:
+    """The blind baseline with the highest unseen SR (the strongest naive policy there)."""
+    blind = [r for r in rows if r['variant'] == variant and r['policy'] in BLIND_KINDS]
+    best = max(blind, key=lambda r: r['sr_unseen'][0])
+    return {**best, 'policy': 'best blind', 'kind': best['policy']}
+
+
 def _fmt_ci(mean: float, lo: float, hi: float, pct: bool) -> str:
     if not np.isfinite(mean):
         return 'n/a'
@@ -231,6 +270,7 @@ def reproduce_table1(
     from tqdm import tqdm
 
     from bilinear_aod.envs.baselines import make_baseline
+    from bilinear_aod.envs.blind import split_tasks
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -244,10 +284,13 @@ def reproduce_table1(
         runs.append(_Run(v, p, s, res))
     baselines: dict[tuple[str, str], dict[str, Any]] = {}
     for v in variants:
-        for name in ('oracle', 'random'):
+        for name in BASELINE_NAMES:
+            # Blind baselines are fitted on the seen scenes, whichever split they are scored on.
             baselines[(v, name)] = {
                 split: _evaluate_policy(
-                    lambda env, n=name: make_baseline(n, env, 0),
+                    lambda env, n=name: make_baseline(
+                        n, env, 0, split_tasks(dataset, 'seen', env.config)
+                    ),
                     f'aod-{v}',
                     dataset,
                     split,
@@ -255,9 +298,10 @@ def reproduce_table1(
                 )
                 for split in ('seen', 'unseen')
             }
+        baselines[(v, 'vision probe')] = _probe(v, dataset, budget, out / 'probe')
     rows: list[dict[str, Any]] = []
     for v in variants:
-        for p in (*policies, 'oracle', 'random'):
+        for p in (*policies, *BASELINE_NAMES, 'vision probe'):
             row: dict[str, Any] = {'variant': v, 'policy': p}
             for split in ('seen', 'unseen'):
                 if p in policies:
@@ -271,6 +315,7 @@ def reproduce_table1(
                 row[f'episodes_{split}'] = int(sum(len(s) for s in succ))
             row['seeds'] = len(seeds) if p in policies else 1
             rows.append(row)
+        rows.append(_best_blind(rows, v))
     wall = time.perf_counter() - t0
     table = {
         'budget': budget.to_dict(),
@@ -310,11 +355,21 @@ def _table1_markdown(
         'over successful episodes. Paper: the figures of its Table 1 on T-LESS, for reference '
         '(a different dataset).',
         '',
+        'Beside the networks: the oracle (shortest paths, knows every detection: the upper '
+        'bound), the uniform random policy, the image-blind baselines fitted on the seen '
+        'scenes (sweep, open-loop, open-loop-rot: they know the start view and the step '
+        'count, never the image; *best blind* is the one with the highest unseen SR) and the '
+        'vision probe (behaviour cloning of the oracle from seen-scene images; for MOP it '
+        "also gets the found flags, a privileged input, and MOP2 shares MOP1's probe). A "
+        'network result means something where it stands above the best blind baseline.',
+        '',
         '| method | SR seen | APL seen | SR unseen | APL unseen | paper SR seen / unseen |',
         '|---|---|---|---|---|---|',
     ]
     for row in table['rows']:
         name = f'{row["variant"].upper()}-{row["policy"]}'
+        if row['policy'] == 'best blind':
+            name += f' ({row["kind"]})'
         paper = PAPER_TABLE1.get((row['variant'], row['policy']))
         ref = f'{paper[0]:.1%} / {paper[2]:.1%}' if paper else ''
         lines.append(
@@ -340,8 +395,15 @@ def _plot_table1(
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    names = [*policies, 'oracle', 'random']
-    colors = {'linear': '#4c72b0', 'bilinear': '#dd8452', 'oracle': '#55a868', 'random': '#8c8c8c'}
+    names = [*policies, 'oracle', 'random', 'best blind', 'vision probe']
+    colors = {
+        'linear': '#4c72b0',
+        'bilinear': '#dd8452',
+        'oracle': '#55a868',
+        'random': '#8c8c8c',
+        'best blind': '#c44e52',
+        'vision probe': '#8172b3',
+    }
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.1), sharey=True)
     width = 0.8 / len(names)
     for ax, split in zip(axes, ('seen', 'unseen')):

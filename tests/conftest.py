@@ -16,6 +16,20 @@ TINY_SYNTH = SynthConfig(n_scenes=3, n_seen=2, image_size=64, azimuth_step_deg=2
 """Three 126-view scenes at 64 px: what the env, evaluation and learning tests run on."""
 
 
+TINY_SYNTH_V1 = SynthConfig(
+    n_scenes=3, n_seen=2, image_size=64, azimuth_step_deg=20.0, seed=7, version=1
+)
+"""The same with the first generator: targets seen from 6-22 % of the views, an easy set on
+which the learning machinery (offline training from bags) shows in CI-sized runs."""
+
+
+@pytest.fixture(scope='session')
+def synth_v1_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny synthetic dataset of the first generator, generated once per test session."""
+    root = tmp_path_factory.mktemp('synth_v1')
+    return generate_dataset(root, TINY_SYNTH_V1, jobs=1, progress=False)
+
+
 @pytest.fixture(scope='session')
 def synth_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A tiny synthetic dataset, generated once per test session."""

@@ -1,7 +1,9 @@
 """Behaviour bags recorded through the graph train a policy offline that beats their random part.
 
 ``collect`` records uniform-random and epsilon-noisy oracle episodes (epsilon 0.4) on the seen
-scenes of the tiny synthetic set through the four node processes; ``train_offline`` fits a
+scenes of the tiny synthetic set of the first generator (version 1: targets seen from 6-22 %
+of the views, where CI-sized runs learn; the default set's one-view patches need Table 1's
+budget) through the four node processes; ``train_offline`` fits a
 narrow bilinear DQN at 32 px on those bags alone, keeping the best of its periodic greedy
 evaluations on the seen scenes (the training scenes; model selection as online training does
 it). Measured when the test was written: the bags hold about 4,300 transitions; with uniform
@@ -37,12 +39,12 @@ MARGIN_UNSEEN = 0.10
 
 
 @pytest.fixture(scope='module')
-def behaviour_bags(tmp_path_factory: pytest.TempPathFactory, synth_root: Path) -> list[Path]:
+def behaviour_bags(tmp_path_factory: pytest.TempPathFactory, synth_v1_root: Path) -> list[Path]:
     out = tmp_path_factory.mktemp('behaviour')
     random = collect(
         behaviour='random',
         episodes=EPISODES,
-        data=synth_root,
+        data=synth_v1_root,
         split='seen',
         seed=1,
         out=out / 'random',
@@ -52,7 +54,7 @@ def behaviour_bags(tmp_path_factory: pytest.TempPathFactory, synth_root: Path) -
         behaviour='oracle',
         epsilon=0.4,
         episodes=EPISODES,
-        data=synth_root,
+        data=synth_v1_root,
         split='seen',
         seed=2,
         out=out / 'oracle',
@@ -65,10 +67,10 @@ def behaviour_bags(tmp_path_factory: pytest.TempPathFactory, synth_root: Path) -
 
 @pytest.mark.slow
 def test_collect_records_seeded_episodes_of_the_behaviour_on_the_split(
-    behaviour_bags: list[Path], synth_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+    behaviour_bags: list[Path], synth_v1_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
     random_bag, oracle_bag = behaviour_bags
-    seen = set(make_aod_env(synth_root, split='seen').scene_ids)
+    seen = set(make_aod_env(synth_v1_root, split='seen').scene_ids)
     for bag, policy in ((random_bag, 'random'), (oracle_bag, 'oracle-eps0.4')):
         episodes = list(iter_episodes(bag, images=False))
         assert {e.policy for e in episodes} == {policy}
@@ -79,7 +81,7 @@ def test_collect_records_seeded_episodes_of_the_behaviour_on_the_split(
     # the same seed draws the same episodes and takes the same random actions
     first = sorted(iter_episodes(random_bag, images=False), key=lambda e: e.episode_id)[:5]
     status = main(
-        ['collect', '--behaviour', 'random', '--data', str(synth_root), '--split', 'seen',
+        ['collect', '--behaviour', 'random', '--data', str(synth_v1_root), '--split', 'seen',
          '--episodes', '5', '--seed', '1', '--out', str(tmp_path / 'again'), '--json']
     )  # fmt: skip
     assert status == 0
@@ -92,16 +94,16 @@ def test_collect_records_seeded_episodes_of_the_behaviour_on_the_split(
 
 
 def test_collect_refuses_impossible_requests(
-    synth_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+    synth_v1_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
     def refused(*args: str) -> str:
         assert main(['collect', *args]) == 2
         return capsys.readouterr().err
 
-    base = ['--data', str(synth_root), '--episodes', '3']
+    base = ['--data', str(synth_v1_root), '--episodes', '3']
     assert 'needs --checkpoint' in refused('--behaviour', 'checkpoint', *base)
     assert 'epsilon' in refused('--behaviour', 'random', '--epsilon', '1.5', *base)
-    assert 'episodes' in refused('--behaviour', 'random', '--data', str(synth_root),
+    assert 'episodes' in refused('--behaviour', 'random', '--data', str(synth_v1_root),
                                  '--episodes', '0')  # fmt: skip
     assert 'no dataset' in refused('--behaviour', 'oracle', '--data', str(tmp_path / 'none'),
                                    '--episodes', '3')  # fmt: skip
@@ -109,7 +111,7 @@ def test_collect_refuses_impossible_requests(
 
 @pytest.mark.slow
 def test_offline_training_on_the_bags_beats_the_random_behaviour(
-    behaviour_bags: list[Path], synth_root: Path, tmp_path: Path
+    behaviour_bags: list[Path], synth_v1_root: Path, tmp_path: Path
 ) -> None:
     import torch
 
@@ -119,7 +121,7 @@ def test_offline_training_on_the_bags_beats_the_random_behaviour(
     from bilinear_aod.train_offline import OfflineConfig, train_offline
 
     torch.set_num_threads(1)
-    envs = {s: make_aod_env(synth_root, split=s, image_size=32) for s in ('seen', 'unseen')}
+    envs = {s: make_aod_env(synth_v1_root, split=s, image_size=32) for s in ('seen', 'unseen')}
     dqn = DQNConfig.for_task(
         'aod', batch_size=32, gamma=0.9, prioritized=False, double_dqn=True, loss='huber', seed=0
     )

@@ -256,7 +256,8 @@ def test_checkpoint_round_trip_and_policy(tmp_path):
     )
     assert isinstance(policy, GreedyPolicy)
     obs = _obs(4)
-    np.testing.assert_allclose(policy.q_values(obs), agent.q_values(obs), rtol=1e-6)
+    # Two code paths (the loaded net, the agent's): float32 sums may differ in order.
+    np.testing.assert_allclose(policy.q_values(obs), agent.q_values(obs), rtol=1e-5, atol=1e-6)
     restored, _ = load_agent(tmp_path)
     assert (restored.steps, restored.episodes, restored.updates) == (10, 1, agent.updates)
     assert len(restored.replay) == 0  # replay not saved by default

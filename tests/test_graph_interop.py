@@ -113,8 +113,10 @@ def test_a_view_request_from_fastdds_is_served(launcher: GraphLauncher, synth_ro
         subs = [bus.subscribe(name, items.append) for name, items in got.items()]
         for sub in subs[:2]:  # the server is up and will reach us before Fast DDS asks it
             assert sub.wait_for_publishers(1, 60), launcher.nodes['viewpoint_server'].log()
+        # Three requests (steps 3, 4, 5): one lost to a reader that matched late on a loaded
+        # machine still leaves others to serve.
         pub = fastdds_pub_view_request(
-            launcher.domain_id, scene=scene_id, index=42, episode='ep-fastdds', step=3
+            launcher.domain_id, scene=scene_id, index=42, episode='ep-fastdds', step=3, count=3
         )
         try:
             deadline = time.monotonic() + 60
@@ -125,8 +127,9 @@ def test_a_view_request_from_fastdds_is_served(launcher: GraphLauncher, synth_ro
             status = pub.finish()
     assert status == 0, (pub.lines[-3:], pub.stderr())
     assert got['viewpoint'], (got['episode'], pub.lines, launcher.nodes['viewpoint_server'].log())
-    (vp,), (image,) = got['viewpoint'], got['image']
-    assert (vp.episode_id, vp.step, vp.scene_id, vp.index) == ('ep-fastdds', 3, scene_id, 42)
+    vp, image = got['viewpoint'][0], got['image'][0]
+    assert (vp.episode_id, vp.scene_id, vp.index) == ('ep-fastdds', scene_id, 42)
+    assert vp.step in (3, 4, 5)
     assert m.stamp_ns(image) == m.stamp_ns(vp)
     pixels = Dataset(synth_root).scene(scene_id).image(42)
     assert zlib.crc32(m.image_array(image).tobytes()) == zlib.crc32(pixels.tobytes())

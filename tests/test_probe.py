@@ -363,3 +363,18 @@ def test_run_probe_rejects_bad_variant_and_missing_splits(
         (root / 'splits.json').write_text(json.dumps({split: [], other: scenes}))
         with pytest.raises(ValueError, match=f'no {split} scenes'):
             run_probe(load_dataset(root), 'map', replace(SMALL, epochs=1))
+
+
+def test_mirrored_actions_swap_left_and_right_only():
+    from bilinear_aod.probe import mirrored_actions
+    from bilinear_aod.task import TaskConfig
+
+    for variant in ('map', 'mop1'):
+        actions = TaskConfig(variant=variant).actions
+        perm = mirrored_actions(len(actions))
+        assert sorted(perm) == list(range(len(actions)))
+        assert (perm[perm] == np.arange(len(actions))).all()  # an involution
+        for a, b in zip(actions, (actions[i] for i in perm)):
+            assert a.step_size == b.step_size
+            swapped = {'left': 'right', 'right': 'left'}.get(a.direction, a.direction)
+            assert b.direction == swapped

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from bilinear_aod.cli import main
+from bilinear_aod.names import BASELINE_NAMES, BLIND_KINDS
 from bilinear_aod.reproduce import _smooth, bootstrap_ci
 
 
@@ -49,19 +50,24 @@ def test_tiny_table1_end_to_end(tmp_path, capsys):
     assert main(args) == 0
     table = json.loads((out / 'table1.json').read_text())
     rows = {(r['variant'], r['policy']): r for r in table['rows']}
-    assert set(rows) == {
-        (v, p) for v in ('map', 'mop2') for p in ('linear', 'bilinear', 'oracle', 'random')
-    }
+    names = ('linear', 'bilinear', *BASELINE_NAMES, 'best blind', 'vision probe')
+    assert set(rows) == {(v, p) for v in ('map', 'mop2') for p in names}
     assert rows[('map', 'oracle')]['sr_unseen'][0] == 1.0
+    for v in ('map', 'mop2'):
+        best = rows[(v, 'best blind')]
+        assert best['kind'] in BLIND_KINDS
+        assert best['sr_unseen'] == max(rows[(v, k)]['sr_unseen'] for k in BLIND_KINDS)
+    assert (out / 'probe' / 'mop1.json').is_file()  # MOP2 shares MOP1's probe, cached
     for row in rows.values():
         for key in ('sr_seen', 'sr_unseen'):
             mean, lo, hi = row[key]
             assert 0.0 <= lo <= mean <= hi <= 1.0
-        assert row['seeds'] == (3 if row['policy'] in ('linear', 'bilinear') else 1)
+        assert row['seeds'] == (3 if row['policy'] in ('linear', 'bilinear') else 1), row
     runs = sorted(p.name for p in (out / 'runs').iterdir())
     assert len(runs) == 12
     report = (out / 'report.md').read_text()
     assert 'MAP-bilinear' in report and 'MOP2-linear' in report and 'seeds [0, 1, 2]' in report
+    assert 'MAP-best blind (' in report and 'MOP2-vision probe' in report
     assert (out / 'table1.png').stat().st_size > 10_000
     # A second call reuses every cached run and gives the same table.
     assert main(args) == 0

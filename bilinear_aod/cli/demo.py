@@ -5,13 +5,15 @@ viewpoint server, the detector stub and the policy as separate ``bilinear-aod no
 on one DDS domain (``ROS_DOMAIN_ID`` when set, else a free private one), runs one episode from
 every start view of the unseen scenes with the shipped bilinear checkpoint (or the behaviour
 asked for), records everything into ``bags/demo-<time>/``, and prints SR / APL from the bag
-beside the oracle's and the random policy's from in-process evaluation. Every process is
-stopped on completion, on Ctrl-C and on SIGTERM.
+beside the oracle's, the random policy's and the image-blind baselines' (fitted on the seen
+scenes) from in-process evaluation. Every process is stopped on completion, on Ctrl-C and on
+SIGTERM.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         'over Cyclone DDS (wire-compatible with ROS 2 Jazzy; ROS_DOMAIN_ID when set, else a '
         'free private domain), run one episode from every start view of the unseen scenes, '
         'record the bag under bags/demo-<time>/ and print success rate and average path '
-        'length beside the oracle and random policies.',
+        'length beside the oracle, random and image-blind baselines.',
     )
     p.add_argument(
         '--behaviour',
@@ -74,9 +76,18 @@ def ensure_dataset(path: Path, quiet: bool = False) -> Path:
     :param quiet: no progress output.
     :return: the folder.
     """
-    from bilinear_aod.scenes.synth import SynthConfig, generate_dataset
+    from bilinear_aod.scenes.synth import GENERATOR_VERSION, SynthConfig, generate_dataset
 
     if (path / 'splits.json').is_file():
+        meta = path / 'synth.json'
+        version = json.loads(meta.read_text()).get('version') if meta.is_file() else None
+        if version is not None and version != GENERATOR_VERSION and not quiet:
+            print(
+                f'warning: {path} was made by synthetic generator version {version}; the '
+                f'shipped policy was trained on version {GENERATOR_VERSION} (regenerate with: '
+                f'bilinear-aod scenes synth --out {path})',
+                flush=True,
+            )
         return path
     if not quiet:
         print(f'no dataset at {path}: generating the synthetic scenes (about 2 minutes)')
@@ -91,12 +102,19 @@ def _say(quiet: bool, text: str) -> None:
 def _baselines(data: Path, split: str, episodes: int) -> list[dict[str, Any]]:
     from bilinear_aod.envs import make_aod_env
     from bilinear_aod.envs.baselines import make_baseline
+    from bilinear_aod.envs.blind import split_tasks
     from bilinear_aod.evaluate import EvalResult, evaluate
+    from bilinear_aod.names import BASELINE_NAMES
+    from bilinear_aod.scenes.dataset import load_dataset
 
-    env = make_aod_env(data, split=split)
+    dataset = load_dataset(data)
+    env = make_aod_env(dataset, split=split)
+    fit_on = split_tasks(dataset, 'seen', env.config) if dataset.splits.get('seen') else None
     out = []
-    for name in ('oracle', 'random'):
-        result = evaluate(env, make_baseline(name, env, 0), split=split, seed=0)
+    for name in BASELINE_NAMES:
+        if fit_on is None and name not in ('oracle', 'random'):
+            continue  # no seen scenes to fit a blind baseline on
+        result = evaluate(env, make_baseline(name, env, 0, fit_on), split=split, seed=0)
         if episodes:
             result = EvalResult(result.policy, split, result.variant, result.episodes[:episodes])
         out.append({**result.summary(), 'where': 'in-process'})

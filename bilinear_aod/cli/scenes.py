@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 import sys
 import time
+from typing import Any
 
 from bilinear_aod.cli._common import add_json_arg, emit_json
 from bilinear_aod.paths import DEFAULT_DATA_HELP, default_data_dir
@@ -62,6 +63,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         '20 for the 126 grid views only',
     )
     synth.add_argument(
+        '--version',
+        type=int,
+        default=2,
+        choices=(1, 2),
+        help='layout generator: 2 (default) hides the MAP target in a house seen through one '
+        'opening, from one view anywhere on the hemisphere; 1 is the first generator, which '
+        'image-blind rules solve',
+    )
+    synth.add_argument(
         '--jobs', type=int, default=None, help='worker processes (default: all CPUs)'
     )
     add_json_arg(synth)
@@ -72,7 +82,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         help='per-scene task statistics and contact sheets',
         description='Print per scene the views, objects, targets and the task statistics '
         '(identifiable views, oracle shortest paths, exact random-policy success), pooled per '
-        'split, and write a PNG contact sheet of the 126 views of each scene.',
+        'split, beside the image-blind baselines fitted on the seen split and, with --probe, '
+        'the vision probe; and write a PNG contact sheet of the 126 views of each scene. A '
+        'set is fit for use where the blind baselines fail and the probe succeeds on unseen '
+        'scenes.',
     )
     info.add_argument('data', type=Path, nargs='?', default=None, help='dataset root')
     info.add_argument(
@@ -86,6 +99,20 @@ def register(sub: argparse._SubParsersAction) -> None:
         '--variants',
         default='map,mop1',
         help='comma-separated task variants to measure (default map,mop1)',
+    )
+    info.add_argument(
+        '--no-blind',
+        action='store_true',
+        help='skip the image-blind baselines (fitted on the seen split, scored on each)',
+    )
+    info.add_argument(
+        '--probe',
+        action='store_true',
+        help='also train the vision probe (behaviour cloning of the oracle from seen-scene '
+        'images; a few minutes of CPU per variant) and score it on every split',
+    )
+    info.add_argument(
+        '--probe-size', type=int, default=32, help='image side of the vision probe (default 32)'
     )
     add_json_arg(info)
     info.set_defaults(func=_info)
@@ -123,6 +150,7 @@ def _synth(args: argparse.Namespace) -> int:
         image_size=args.size,
         n_seen=seen,
         azimuth_step_deg=args.azimuth_step,
+        version=args.version,
     )
     t0 = time.perf_counter()
     summaries = []
@@ -144,6 +172,7 @@ def _info(args: argparse.Namespace) -> int:
     dataset = load_dataset(root)
     variants = [v.strip() for v in args.variants.split(',') if v.strip()]
     stats = dataset_stats(dataset, variants, progress=not args.json)
+    extra = _baseline_rows(dataset, variants, args)
     sheets: list[str] = []
     if not args.no_sheets:
         folder = args.sheets or (dataset.root / 'contact_sheets')
@@ -151,7 +180,9 @@ def _info(args: argparse.Namespace) -> int:
             path = contact_sheet(dataset.scene(sid), dataset.targets(sid), folder / f'{sid}.png')
             sheets.append(str(path))
     if args.json:
-        emit_json({'root': str(dataset.root), **stats, 'contact_sheets': sheets})
+        emit_json(
+            {'root': str(dataset.root), **stats, 'baselines': extra, 'contact_sheets': sheets}
+        )
         return 0
     out = sys.stdout
     out.write(f'{dataset}\n\n')
@@ -166,7 +197,9 @@ def _info(args: argparse.Namespace) -> int:
             ident = '/'.join(f'{f:.0%}' for f in st['identifiable_fraction'])
             cols.append(f'{ident:>12} {st["oracle_moves"]:8.2f} {st["random_sr"]:9.1%}')
         out.write(
-            f'{sid}  {s["split"] or "-":7} {126:5d} {objs:28.28} {tg:9} ' + ' '.join(cols) + '\n'
+            f'{sid}  {s["split"] or "-":7} {s["views"]:5d} {objs:28.28} {tg:9} '
+            + ' '.join(cols)
+            + '\n'
         )
     for split, per_variant in stats['splits'].items():  # type: ignore[union-attr]
         out.write(f'\n{split}:\n')
@@ -175,9 +208,71 @@ def _info(args: argparse.Namespace) -> int:
         for key, label, fmt in _STAT_LABELS:
             vals = ''.join(f'{fmt.format(per_variant[v][key]):>12}' for v in per_variant)
             out.write(f'  {label:30}{vals}\n')
+        for name, label in _baseline_labels(extra):
+            vals = ''.join(
+                f'{_fmt_sr(extra[v].get(name, {}).get(split)):>12}' for v in per_variant
+            )
+            out.write(f'  {label:30}{vals}\n')
     if sheets:
         out.write(f'\ncontact sheets: {Path(sheets[0]).parent}/ ({len(sheets)} PNG)\n')
     return 0
+
+
+def _baseline_rows(
+    dataset: Any, variants: list[str], args: argparse.Namespace
+) -> dict[str, dict[str, Any]]:
+    """Per variant: each blind baseline's and the probe's SR/APL per split."""
+    from bilinear_aod.task import TaskConfig
+
+    out: dict[str, dict[str, Any]] = {v: {} for v in variants}
+    if not dataset.splits.get('seen'):
+        return out  # nothing to fit on
+    if not args.no_blind:
+        from bilinear_aod.envs.blind import blind_baselines
+
+        for v in variants:
+            blind = blind_baselines(dataset, TaskConfig(variant=v), splits=_splits(dataset))
+            best = blind.pop('best')
+            out[v].update(blind)
+            out[v]['best blind'] = {sp: {**blind[k][sp], 'kind': k} for sp, k in best.items()}
+    if args.probe:
+        from bilinear_aod.probe import ProbeConfig, run_probe
+
+        if not dataset.splits.get('unseen'):
+            return out
+        for v in variants:
+            res = run_probe(
+                dataset,
+                'mop1' if v == 'mop2' else v,
+                ProbeConfig(image_size=args.probe_size),
+                progress=not args.json,
+            )
+            out[v]['vision probe'] = {
+                'seen': res.seen.summary(),
+                'unseen': res.unseen.summary(),
+                'privileged_found_flags': v != 'map',
+                'train_seconds': res.train_seconds,
+            }
+    return out
+
+
+def _splits(dataset: Any) -> tuple[str, ...]:
+    # Not 'all': it holds the seen scenes the blind baselines were fitted on.
+    return tuple(sp for sp in ('seen', 'unseen') if dataset.splits.get(sp))
+
+
+def _baseline_labels(extra: dict[str, dict[str, Any]]) -> list[tuple[str, str]]:
+    names: list[str] = []
+    for per in extra.values():
+        names += [n for n in per if n not in names]
+    labels = {'vision probe': 'vision probe SR (MOP: + flags)'}
+    return [(n, labels.get(n, f'{n} SR')) for n in names]
+
+
+def _fmt_sr(entry: dict[str, Any] | None) -> str:
+    if not entry:
+        return '-'
+    return f'{entry["sr"]:.1%}'
 
 
 def _to_bag(args: argparse.Namespace) -> int:

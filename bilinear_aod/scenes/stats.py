@@ -160,6 +160,7 @@ def dataset_stats(
     return {
         'scenes': {
             sid: {
+                'views': len(dataset.scene(sid).views),
                 'objects': list(dataset.scene(sid).object_ids),
                 'targets': list(dataset.targets(sid)),
                 'split': next((k for k, v in dataset.splits.items() if sid in v), None),
