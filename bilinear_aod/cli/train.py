@@ -128,9 +128,10 @@ def _run(args: argparse.Namespace) -> int:
             )
     eval_cb = None
     if config.eval_every:
-        split = 'unseen' if data is not None else 'seen'
+        # Grid World has one layout: its evaluation runs on the training world.
+        split = args.eval_split if data is not None else 'seen'
         eval_cb = make_greedy_eval(
-            lambda: make_env(args.task, data, split, image_size), episodes=50
+            lambda: make_env(args.task, data, split, image_size), episodes=args.eval_episodes
         )
     if args.resume and (args.out / 'checkpoint.pt').exists():
         from bilinear_aod.agents.checkpoint import read_run_config
