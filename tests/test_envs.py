@@ -180,3 +180,36 @@ def test_gridworld_limit_and_pixels():
     assert rewards[-1] == pytest.approx(-0.1)
     layout_lines = layout_text(20).splitlines()
     assert len(layout_lines) == 20 and layout_lines[0][0] == 'S' and layout_lines[-1][-1] == 'G'
+
+
+def test_gymnasium_ids_are_registered_and_make_valid_envs(synth_root):
+    import gymnasium
+    from gymnasium.utils.env_checker import check_env
+
+    from bilinear_aod.envs import GYM_IDS
+
+    for gym_id, (kind, size) in GYM_IDS.items():
+        assert gym_id in gymnasium.registry
+        if kind == 'gridworld':
+            env = gymnasium.make(gym_id, image_size=32)
+            assert env.unwrapped.size == size
+        else:
+            env = gymnasium.make(gym_id, data=synth_root, split='seen', image_size=32)
+            assert env.unwrapped.config.variant == kind
+        check_env(env.unwrapped, skip_render_check=True)
+        env.close()
+
+
+def test_stable_baselines3_dqn_runs_on_a_registered_env():
+    sb3 = pytest.importorskip('stable_baselines3', reason='the bench extra is not installed')
+    import gymnasium
+
+    env = gymnasium.make('bilinear_aod/GridWorld10-v0', image_size=40)
+    model = sb3.DQN(
+        'CnnPolicy', env, buffer_size=500, learning_starts=50, batch_size=8, seed=0, verbose=0
+    )
+    model.learn(total_timesteps=300)
+    obs, _ = env.reset(seed=0)
+    action, _ = model.predict(obs, deterministic=True)
+    assert env.action_space.contains(int(action))
+    assert model.num_timesteps >= 300

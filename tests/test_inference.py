@@ -128,3 +128,23 @@ def test_the_policy_node_decides_on_the_fast_path_by_default():
     assert PolicyParams().backend == 'auto'
     with pytest.raises(ValueError, match='backend'):
         PolicyParams(backend='tensorrt')
+
+
+def test_the_check_scales_with_the_q_values_and_guards_the_greedy_action():
+    from bilinear_aod.agents.inference import CHECK_RTOL, EagerQFunction, _agrees
+
+    eager = EagerQFunction(_net())
+    obs = inference.probe_observations(eager.net.obs_shape)
+    want = eager(obs)
+    scale = CHECK_RTOL * np.abs(want).max(axis=1, keepdims=True)
+    # Within the tolerance, as another CPU's float32 sums may be: accepted.
+    assert _agrees(lambda o: eager(o) + 0.4 * scale[: len(o)], eager) == ''
+
+    def swapped(o: np.ndarray) -> np.ndarray:
+        q = eager(o).copy()
+        rows = np.arange(len(q))
+        best, worst = q.argmax(axis=1), q.argmin(axis=1)
+        q[rows, best], q[rows, worst] = q[rows, worst], q[rows, best]
+        return q
+
+    assert 'differ' in _agrees(swapped, eager)  # a different policy is never accepted

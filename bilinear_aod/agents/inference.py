@@ -45,10 +45,12 @@ __all__ = [
 Backend = Literal['auto', 'onnxruntime', 'eager']
 """Where Q-values are computed (see the module docstring)."""
 
-CHECK_RTOL = 1e-4
-"""Relative tolerance of the Q-values of a fast backend against eager PyTorch."""
+CHECK_RTOL = 1e-3
+"""Tolerance of the Q-values of a fast backend against eager PyTorch, relative to the largest
+|Q| of the same observation (another CPU's SIMD width and summation order move float32
+Q-values by ~1e-4 of their scale; a wrong graph moves them by far more)."""
 CHECK_ATOL = 1e-5
-"""Absolute tolerance of the same check (Q-values of order 1)."""
+"""Absolute floor of the same tolerance (for networks whose Q-values are all near 0)."""
 
 
 class InferenceBackendError(BilinearAodError):
@@ -206,8 +208,20 @@ def _agrees(fast: Callable[[np.ndarray], np.ndarray], eager: EagerQFunction) -> 
     want = np.concatenate([want, want])
     if got.shape != want.shape or got.dtype != np.float32:
         return f'Q-values of shape {got.shape} {got.dtype}, expected {want.shape} float32'
-    if not np.allclose(got, want, rtol=CHECK_RTOL, atol=CHECK_ATOL):
-        return f'Q-values differ from eager PyTorch by up to {np.abs(got - want).max():.3g}'
+    scale = CHECK_RTOL * np.abs(want).max(axis=1, keepdims=True) + CHECK_ATOL
+    diff = np.abs(got - want)
+    if (diff > scale).any():
+        return (
+            f'Q-values differ from eager PyTorch by up to {diff.max():.3g} (tolerance: '
+            f"{CHECK_RTOL:g} of each observation's largest |Q|, + {CHECK_ATOL:g})"
+        )
+    # What the policy does must not change: the same greedy action wherever eager's best
+    # action leads the runner-up by more than the tolerance (closer than that is a tie).
+    top2 = np.sort(want, axis=1)[:, -2:]
+    clear = (top2[:, 1] - top2[:, 0]) > 2 * scale[:, 0]
+    differ = clear & (got.argmax(axis=1) != want.argmax(axis=1))
+    if differ.any():
+        return f'the greedy action differs from eager PyTorch on {int(differ.sum())} probes'
     return ''
 
 

@@ -167,7 +167,8 @@ def run_demo(
     domain, logs, elapsed, own = run.domain, run.logs, run.seconds, run.policy_summary
     stats = episode_stats(iter_episodes(bag, events_only=True))
     report = check_bag(bag)
-    graph_rows = [{**s.to_dict(), 'split': split, 'where': 'graph (bag)'} for s in stats.values()]
+    where = 'graph (bag)' + (f', {own["backend"]}' if own.get('backend') else '')
+    graph_rows = [{**s.to_dict(), 'split': split, 'where': where} for s in stats.values()]
     return {
         'data': str(root),
         'split': split,
@@ -179,7 +180,9 @@ def run_demo(
         'bag_ok': report.ok,
         'seconds': elapsed,
         'graph': graph_rows,
-        'policy_summary': {k: own[k] for k in ('policy', 'episodes', 'sr', 'apl', 'latency_s')},
+        'policy_summary': {
+            k: own.get(k) for k in ('policy', 'backend', 'episodes', 'sr', 'apl', 'latency_s')
+        },
         'baselines': _baselines(root, split, episodes),
     }
 

@@ -22,9 +22,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         'reproduce',
         help="reproduce the paper's Table 1 (AOD) or Fig. 5 (Grid World)",
-        description='Train every method with several seeds and report mean and 95%% '
+        description='Train every method with several seeds and report mean and 95% '
         'bootstrap intervals as a markdown report with PNG plots. Budgets: tiny (CI, '
-        'minutes), small (two CPU cores, about two hours for table1), paper (needs a GPU). '
+        'minutes), small (two CPU cores, 2-4 hours for table1), paper (needs a GPU). '
         'Runs are cached in OUT/runs/: rerunning continues an interrupted reproduction.',
     )
     p.add_argument('what', choices=('table1', 'fig5'))

@@ -2,6 +2,14 @@
 
 Both envs have ``Box(0, 255, (C, H, W), uint8)`` channel-first image observations and
 ``Discrete`` actions, and pass ``gymnasium.utils.env_checker.check_env``.
+
+Importing this package registers them with Gymnasium (:data:`GYM_IDS`)::
+
+    gymnasium.make('bilinear_aod/AOD-MAP-v0', data='data/synth', split='seen', image_size=64)
+    gymnasium.make('bilinear_aod/GridWorld10-v0', image_size=64)
+
+The AOD ids take the keyword arguments of :func:`make_aod_env` (``data`` defaults to the
+default dataset folder); the Grid World ids those of :func:`make_gridworld_env`.
 """
 
 from __future__ import annotations
@@ -15,7 +23,23 @@ from bilinear_aod.envs.observation import make_observation
 from bilinear_aod.scenes.dataset import Dataset, load_dataset
 from bilinear_aod.task import TaskConfig
 
-__all__ = ['AODEnv', 'GridWorldEnv', 'make_aod_env', 'make_gridworld_env', 'make_observation']
+__all__ = [
+    'GYM_IDS',
+    'AODEnv',
+    'GridWorldEnv',
+    'make_aod_env',
+    'make_gridworld_env',
+    'make_observation',
+]
+
+GYM_IDS: dict[str, tuple[str, int]] = {
+    'bilinear_aod/AOD-MAP-v0': ('map', 0),
+    'bilinear_aod/AOD-MOP1-v0': ('mop1', 0),
+    'bilinear_aod/AOD-MOP2-v0': ('mop2', 0),
+    'bilinear_aod/GridWorld10-v0': ('gridworld', 10),
+    'bilinear_aod/GridWorld20-v0': ('gridworld', 20),
+}
+"""Gymnasium ids registered on import -> (variant or ``gridworld``, Grid World size)."""
 
 
 def make_aod_env(
@@ -73,3 +97,31 @@ def make_gridworld_env(
     if seed is not None:
         env.reset(seed=seed)
     return env
+
+
+def _gym_aod_env(variant: str, data: str | Path | Dataset | None = None, **kwargs: Any) -> AODEnv:
+    """Entry point of the ``bilinear_aod/AOD-*-v0`` ids."""
+    from bilinear_aod.paths import default_data_dir
+
+    return make_aod_env(
+        data if data is not None else default_data_dir(), variant=variant, **kwargs
+    )
+
+
+def _register() -> None:
+    import gymnasium
+
+    for gym_id, (kind, size) in GYM_IDS.items():
+        if gym_id in gymnasium.registry:
+            continue
+        if kind == 'gridworld':
+            gymnasium.register(
+                gym_id, entry_point='bilinear_aod.envs:make_gridworld_env', kwargs={'size': size}
+            )
+        else:
+            gymnasium.register(
+                gym_id, entry_point='bilinear_aod.envs:_gym_aod_env', kwargs={'variant': kind}
+            )
+
+
+_register()

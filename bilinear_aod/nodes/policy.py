@@ -389,6 +389,10 @@ class PolicyNode(NodeLogic):
             detector=_detector(params.threshold),
         )
         self.image_size = image_size
+        inner = getattr(base, '_greedy', None)
+        self.backend: str | None = getattr(inner, 'backend', None)
+        """Where the Q-network's decisions are computed (``onnxruntime`` or ``eager``;
+        ``None`` for the oracle and random behaviours)."""
         self.n_box_channels = self.config.n_targets if variant == 'mop2' else 0
         self.behaviour: _Behaviour = (
             _EpsilonNoisy(base, params.epsilon, self.config.n_actions) if params.epsilon else base
@@ -416,6 +420,7 @@ class PolicyNode(NodeLogic):
         self.log.info(
             f'session {self.session}: {len(self.schedule)} episodes of {self.policy_name} '
             f'({variant}, {image_size} px) on {params.split} scenes, schedule {params.schedule}'
+            + (f', decisions on {self.backend}' if self.backend else '')
         )
 
     # -- set-up ------------------------------------------------------------------------------
@@ -749,6 +754,7 @@ class PolicyNode(NodeLogic):
         outcomes = {k: sum(r.outcome == k for r in self.results) for k in _OUTCOMES}
         return {
             'policy': self.policy_name,
+            'backend': self.backend,
             'session': self.session,
             'split': self.params.split,
             'variant': self.config.variant,
