@@ -215,7 +215,7 @@ def test_the_node_verb_names_bad_parameters_and_lists_good_ones(
     assert main(['node', 'policy', '--param', 'episdoes=3']) == 2
     assert "unknown parameter 'episdoes'" in capsys.readouterr().err
     bad = tmp_path / 'p.yaml'
-    bad.write_text('policy:\n  ros__parameters:\n    view_timeout_s: soon\n')
+    bad.write_text('/**/policy:\n  ros__parameters:\n    view_timeout_s: soon\n')
     assert main(['node', 'policy', '--params-file', str(bad)]) == 2
     assert "'view_timeout_s' must be a float" in capsys.readouterr().err
     assert main(['node', 'detector', '--list-params', '--json']) == 0

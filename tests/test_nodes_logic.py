@@ -26,6 +26,7 @@ from bilinear_aod.nodes import (
     ViewpointServerParams,
     build_params,
     load_params_file,
+    node_key_regex,
     param_specs,
     parse_assignments,
 )
@@ -89,9 +90,9 @@ def test_parameter_files_in_the_ros2_layout(tmp_path: Path) -> None:
     path = tmp_path / 'aod.yaml'
     path.write_text(
         '/**:\n  ros__parameters:\n    data: /d\n'
-        'policy:\n  ros__parameters:\n    behaviour: oracle\n    episodes: 2\n'
+        '/**/policy:\n  ros__parameters:\n    behaviour: oracle\n    episodes: 2\n'
         '/aod/policy:\n  ros__parameters:\n    episodes: 5\n'
-        'detector_stub:\n  ros__parameters:\n    threshold: 0.8\n'
+        '/**/detector_stub:\n  ros__parameters:\n    threshold: 0.8\n'
     )
     assert load_params_file(path, 'policy') == {'data': '/d', 'behaviour': 'oracle', 'episodes': 5}
     assert load_params_file(path, 'detector_stub') == {'data': '/d', 'threshold': 0.8}
@@ -103,6 +104,50 @@ def test_parameter_files_in_the_ros2_layout(tmp_path: Path) -> None:
     path.write_text('policy:\n  behaviour: oracle\n')
     with pytest.raises(ParamError, match='ros__parameters'):
         load_params_file(path, 'policy')
+
+
+@pytest.mark.parametrize(
+    ('key', 'fqn', 'matches'),
+    [
+        # A bare name gets a leading slash and must match the whole name: /policy only.
+        ('policy', '/policy', True),
+        ('policy', '/aod/policy', False),
+        ('/aod/policy', '/aod/policy', True),
+        ('aod/policy', '/aod/policy', True),
+        ('/aod/policy', '/robot1/aod/policy', False),
+        # /* is one namespace token, /** any number of them, none included.
+        ('/*/policy', '/aod/policy', True),
+        ('/*/policy', '/policy', False),
+        ('/*/policy', '/robot1/aod/policy', False),
+        ('/**/policy', '/policy', True),
+        ('/**/policy', '/aod/policy', True),
+        ('/**/policy', '/robot1/aod/policy', True),
+        ('/**/policy', '/aod/policy_2', False),
+        ('/**', '/aod/detector_stub', True),
+        ('/aod/*', '/aod/recorder', True),
+        ('/aod/*', '/aod/sub/recorder', False),
+    ],
+)
+def test_node_keys_follow_rclcpps_matching_rules(key: str, fqn: str, matches: bool) -> None:
+    assert bool(node_key_regex(key).fullmatch(fqn)) is matches
+
+
+def test_nested_namespace_keys_and_parameter_names(tmp_path: Path) -> None:
+    path = tmp_path / 'nested.yaml'
+    # rcl's parser joins nested keys above ros__parameters with '/': aod/policy.
+    path.write_text(
+        'aod:\n  policy:\n    ros__parameters:\n      episodes: 3\n'
+        'robot1:\n  aod:\n    policy:\n      ros__parameters:\n        episodes: 4\n'
+    )
+    assert load_params_file(path, 'policy') == {'episodes': 3}
+    assert load_params_file(path, 'policy', namespace='/robot1/aod') == {'episodes': 4}
+    assert load_params_file(path, 'policy', namespace='/') == {}
+    path.write_text('/**/policy:\n  ros__parameters:\n    a:\n      b: 1\n')
+    # Nested parameter mappings are dotted names, which the node then refuses as unknown.
+    values = load_params_file(path, 'policy')
+    assert values == {'a.b': 1}
+    with pytest.raises(ParamError, match='a.b'):
+        build_params(PolicyParams, values, 'policy')
 
 
 # ---- viewpoint server ----------------------------------------------------------------------

@@ -20,7 +20,7 @@ import yaml
 from bilinear_aod.graph.samples import example_image, example_message
 from bilinear_aod.graph.types import graph_typenames, messages_equal, wire_fields
 from bilinear_aod.interfaces import TOPICS
-from bilinear_aod.nodes import NODES, build_params, param_specs
+from bilinear_aod.nodes import NODES, build_params, node_key_regex, param_specs
 
 PKG = Path(__file__).resolve().parents[1] / 'ros2_ws' / 'src' / 'bilinear_aod_ros'
 LOGIC = {cls.NAME: cls for cls in NODES.values()}
@@ -114,8 +114,12 @@ def test_each_node_module_is_a_thin_shell_over_its_logic_class() -> None:
 
 def test_config_yaml_holds_valid_parameters_of_every_node() -> None:
     data = yaml.safe_load((PKG / 'config' / 'aod.yaml').read_text())
-    assert set(data) == set(LOGIC)
-    for node, section in data.items():
+    # Keyed so that they reach the nodes under the default namespace and under any other.
+    assert set(data) == {f'/**/{node}' for node in LOGIC}
+    for key, section in data.items():
+        node = key.removeprefix('/**/')
+        for ns in ('/aod', '/robot1/aod', '/'):
+            assert node_key_regex(key).fullmatch(f'{ns.rstrip("/")}/{node}')
         values = section['ros__parameters']
         fields = {s.name for s in param_specs(LOGIC[node].PARAMS)}
         assert set(values) <= fields, set(values) - fields

@@ -28,7 +28,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         description='Run one node of the active-perception graph as a ROS 2 compatible '
         'participant over Cyclone DDS (no ROS install needed): a ros2 machine on the same '
         'ROS_DOMAIN_ID sees its topics. Parameters come from a ROS 2 parameter file '
-        '(<node name>: ros__parameters: ...) and --param overrides. Stops on Ctrl-C / '
+        "(/**/<node name>: ros__parameters: ..., keys matched against the node's full name "
+        'as rclcpp does) and --param overrides. Stops on Ctrl-C / '
         'SIGTERM.',
     )
     p.add_argument('kind', choices=_KINDS, help='which node')

@@ -135,7 +135,9 @@ class GraphLauncher:
             raise ValueError(f'a node named {name!r} was already started')
         params_path = self.log_dir / f'{name}.yaml'
         params_path.write_text(
-            yaml.safe_dump({name: {'ros__parameters': dict(params or {})}}, sort_keys=False),
+            yaml.safe_dump(
+                {f'/**/{name}': {'ros__parameters': dict(params or {})}}, sort_keys=False
+            ),
             encoding='utf-8',
         )
         log_path = self.log_dir / f'{name}.log'

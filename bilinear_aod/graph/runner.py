@@ -60,7 +60,8 @@ def node_params(
     Later sources win: the file, then ``values``, then ``assignments``.
 
     :param cls: the node's logic class.
-    :param params_file: a ROS 2 parameter file (``<node>: ros__parameters: ...``).
+    :param params_file: a ROS 2 parameter file (``/**/<node>: ros__parameters: ...``; keys matched
+        as rclcpp matches them, see :func:`~bilinear_aod.nodes.params.node_key_regex`).
     :param assignments: ``key=value`` strings.
     :param values: typed values.
     :param node_name: the node's name (the file's section); its class's ``NAME`` by default.

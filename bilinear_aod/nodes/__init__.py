@@ -29,6 +29,7 @@ from bilinear_aod.nodes.params import (
     ParamSpec,
     build_params,
     load_params_file,
+    node_key_regex,
     param_specs,
     parse_assignments,
 )
@@ -61,6 +62,7 @@ __all__ = [
     'ViewpointServerParams',
     'build_params',
     'load_params_file',
+    'node_key_regex',
     'param_specs',
     'parse_assignments',
 ]

@@ -6,10 +6,11 @@ docstring. :func:`param_specs` lists them with their docstrings (read from the s
 the rclpy shell can put them in ``ParameterDescriptor(description=...)`` and the docs can
 list them); :func:`build_params` makes the dataclass from values of any origin, checking types
 and rejecting unknown keys; :func:`load_params_file` reads the ``ros__parameters`` of one
-node from a parameter file in the layout ``ros2 run --params-file`` takes::
+node from a parameter file in the layout ``ros2 run --params-file`` takes, keys matched
+against the node's fully qualified name as rclcpp matches them (:func:`node_key_regex`)::
 
-    policy:                 # or /aod/policy, or /** for every node
-      ros__parameters:
+    /**/policy:             # the policy under any namespace; /aod/policy for that one only,
+      ros__parameters:      # /** for every node; a bare "policy" reaches /policy alone
         behaviour: oracle
         episodes: 10
 """
@@ -17,12 +18,13 @@ node from a parameter file in the layout ``ros2 run --params-file`` takes::
 from __future__ import annotations
 
 import ast
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 import dataclasses
 from dataclasses import dataclass
 from functools import cache
 import inspect
 from pathlib import Path
+import re
 import textwrap
 import typing
 from typing import Any, TypeVar
@@ -35,7 +37,9 @@ __all__ = [
     'PARAM_TYPES',
     'ParamSpec',
     'build_params',
+    'fully_qualified_name',
     'load_params_file',
+    'node_key_regex',
     'param_specs',
     'parse_assignments',
 ]
@@ -186,19 +190,69 @@ def parse_assignments(cls: type, items: Iterable[str], node: str = '') -> dict[s
     return out
 
 
-def _node_matches(key: str, node: str, namespace: str) -> bool:
-    key = str(key)
-    if key in ('/**', '**'):
-        return True
-    full = f'{namespace.rstrip("/")}/{node}'
-    return key in (node, full, full.lstrip('/'), f'/{node}') or key == f'/**/{node}'
+def node_key_regex(key: str) -> re.Pattern[str]:
+    """The pattern a parameter-file node key stands for, by rclcpp's rules.
+
+    rclcpp (``parameter_map_from``, used by ``resolve_parameter_overrides``; rclpy does the
+    same) puts a ``/`` before a key that lacks one, turns every ``/*`` into ``(/\\w+)`` (so
+    ``/**`` becomes ``(/\\w+)*``: any namespace depth, none included) and requires the
+    node's fully qualified name to match the whole pattern. A bare ``policy`` therefore
+    reaches ``/policy`` only, never ``/aod/policy``; ``/**/policy`` reaches it under any
+    namespace.
+
+    :param key: the key, e.g. ``policy``, ``/aod/policy``, ``/**``, ``/*/policy``.
+    :return: the compiled pattern (ASCII ``\\w`` as ECMAScript's).
+    """
+    name = key if key.startswith('/') else '/' + key
+    return re.compile(name.replace('/*', r'(/\w+)'), re.ASCII)
+
+
+def fully_qualified_name(node: str, namespace: str) -> str:
+    """``/ns/node`` from a node name and its namespace (``/`` for none).
+
+    :param node: node name.
+    :param namespace: namespace, with or without the leading ``/``.
+    :return: the fully qualified name.
+    """
+    ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
+    return f'{ns}/{node}'
+
+
+def _node_sections(
+    data: Mapping[Any, Any], path: Path, node: str, prefix: str = ''
+) -> Iterator[tuple[str, Mapping[str, Any]]]:
+    """Every ``(node key, ros__parameters)`` of a file, nested namespace keys joined by ``/``
+    (as rcl's YAML parser reads ``aod: {policy: {ros__parameters: ...}}``), in file order."""
+    for key, section in data.items():
+        name = f'{prefix}/{key}' if prefix else str(key)
+        if not isinstance(section, Mapping):
+            raise ParamError(node, f'{path}: section {name!r} needs a ros__parameters mapping')
+        if 'ros__parameters' in section:
+            params = section['ros__parameters']
+            if params is not None and not isinstance(params, Mapping):
+                raise ParamError(node, f'{path}: {name}.ros__parameters must be a mapping')
+            yield name, params or {}
+            continue
+        yield from _node_sections(section, path, node, name)
+
+
+def _flatten(params: Mapping[Any, Any], prefix: str = '') -> Iterator[tuple[str, Any]]:
+    """Parameter names as rcl reads them: nested mappings joined by ``.``."""
+    for name, value in params.items():
+        full = f'{prefix}.{name}' if prefix else str(name)
+        if isinstance(value, Mapping):
+            yield from _flatten(value, full)
+        else:
+            yield full, value
 
 
 def load_params_file(path: str | Path, node: str, namespace: str = '/aod') -> dict[str, Any]:
-    """The parameters of one node from a ROS 2 parameter file.
+    """The parameters of one node from a ROS 2 parameter file, by rclcpp's matching rules.
 
-    Sections whose key is the node name, its full name (``/aod/policy``) or ``/**`` apply, in
-    file order (later ones win).
+    A section applies when its key, read as :func:`node_key_regex` says, matches the node's
+    fully qualified name (``/aod/policy``) as a whole; sections apply in file order (later
+    ones win). Nested parameter mappings become dotted names (``a: {b: 1}`` is ``a.b``), which
+    the node then refuses as unknown.
 
     :param path: the YAML file.
     :param node: the node name.
@@ -215,21 +269,15 @@ def load_params_file(path: str | Path, node: str, namespace: str = '/aod') -> di
         return {}
     if not isinstance(data, Mapping):
         raise ParamError(node, f'{path}: expected "<node name>: ros__parameters: {{...}}"')
+    fqn = fully_qualified_name(node, namespace)
     out: dict[str, Any] = {}
-    for key, section in data.items():
-        if not _node_matches(str(key), node, namespace):
-            continue
-        if (
-            not isinstance(section, Mapping)
-            or not isinstance(section.get('ros__parameters'), Mapping | None)
-            or 'ros__parameters' not in section
-        ):
-            raise ParamError(node, f'{path}: section {key!r} needs a ros__parameters mapping')
-        params = section.get('ros__parameters') or {}
-        for name, value in params.items():
-            if isinstance(value, Mapping):
-                raise ParamError(
-                    node, f'{path}: nested parameter {key}.{name} is not a parameter of {node}'
-                )
-            out[str(name)] = value
+    for key, params in _node_sections(data, path, node):
+        try:
+            pattern = node_key_regex(key)
+        except re.error as exc:
+            raise ParamError(
+                node, f'{path}: node key {key!r} is not a valid pattern: {exc}'
+            ) from None
+        if pattern.fullmatch(fqn):
+            out.update(_flatten(params))
     return out

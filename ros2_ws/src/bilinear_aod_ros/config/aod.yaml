@@ -2,8 +2,10 @@
 # ros2 launch bilinear_aod_ros aod.launch.py params_file:=...). The values are the nodes'
 # defaults. data, checkpoint, split, behaviour (policy) and output (recorder) are launch
 # arguments of aod.launch.py, which overrides them; give them here for ros2 run.
+# Keys follow rclcpp's rule: "/**/policy" reaches the policy node under any namespace (/aod,
+# /robot1/aod, ...); a bare "policy" would reach a node /policy only.
 
-viewpoint_server:
+/**/viewpoint_server:
   ros__parameters:
     # Scene source: bop (a BOP / T-LESS dataset folder, parameter data) or bag (a scene bag,
     # parameter scene_bag).
@@ -13,7 +15,7 @@ viewpoint_server:
     # header.frame_id of the images and viewpoints.
     frame_id: camera
 
-detector_stub:
+/**/detector_stub:
   ros__parameters:
     # Score at and above which an object counts as identified (default 0.9).
     threshold: 0.9
@@ -32,7 +34,7 @@ detector_stub:
     # Images or viewpoints kept while waiting for their partner; the oldest are dropped.
     max_pending: 64
 
-policy:
+/**/policy:
   ros__parameters:
     # Probability of a uniformly random action instead of the behaviour's (epsilon-noisy
     # behaviours for collecting data); 0: none.
@@ -86,7 +88,7 @@ policy:
     # Torch CPU threads (0: torch's default).
     torch_threads: 1
 
-episode_recorder:
+/**/episode_recorder:
   ros__parameters:
     # Comma-separated relative topic names to record; empty: every topic of the graph.
     topics: ''
