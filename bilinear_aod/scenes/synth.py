@@ -7,15 +7,25 @@ round table, seen from the 504 T-LESS viewpoints (7 elevations, 15..75 degrees, 
 the BOP annotations computed from the render. The loader reads these folders and real T-LESS
 the same way.
 
-What makes the task real. Every scene holds the three target objects (ids 1, 2, 3; the MAP
-target is id 1). Each target has an *open side*: a sector of azimuths from which it is in
-plain view; panels stand around it on the other sides, and over some targets a canopy (a plate
-on a pillar) hides it from high elevations. From most views a target is occluded, often
-peeking past a panel's edge, which tells which way to move. Each layout is drawn, checked at a
-low resolution for how often each target can be identified, and drawn again until every target
-is identifiable from a fraction of the 126 grid views inside
-:attr:`SynthConfig.identifiable_range`; the statistics of the final scenes are reported by
-``bilinear-aod scenes info``.
+What makes the task real, so that only seeing solves it (version 2, the default). Every scene
+holds the three target objects (ids 1, 2, 3; the MAP target is id 1). The MAP target stands
+in a closed house (a light front wall, id 15; dark walls and roof, id 16) with one opening: a
+window in the front wall for the lower grid rows, a skylight for the upper ones, cut to the
+rays from one elevation and azimuth, so it is identified from one grid view
+(:attr:`SynthConfig.map_patch_views`). Where that view is, row and azimuth, is stratified over
+the set (:func:`patch_places`), so unseen scenes put it where no seen scene did. The image
+carries the cue: which side the light front wall shows on, the opening's height or place, the
+target partly visible through it near the patch. The other targets stand with panels (and
+sometimes a canopy) beside the house's front, each identified from a fraction of the views in
+:attr:`SynthConfig.side_identifiable_range`. Every layout is checked at a low resolution, then
+at full resolution, and drawn again until it meets the ranges.
+
+Version 1 (``SynthConfig(version=1)``, ``scenes synth --version 1``) is the first generator:
+each target has an open side with panels around the rest and sometimes a canopy, identified
+from 6-22 % of the views (:attr:`SynthConfig.identifiable_range`). Image-blind policies solve
+it, which is why it is no longer the default; CI keeps it where a small learning run must
+show that the learning machinery works. ``bilinear-aod scenes info`` reports the statistics,
+the blind baselines and the vision probe of either.
 
 Same seed, same bytes: every scene draws from its own generator seeded by
 ``(seed, scene number)``, so the result does not depend on the number of worker processes.
@@ -39,7 +49,7 @@ from tqdm import tqdm
 
 from bilinear_aod.detection import DetectorConfig, DetectorStub
 from bilinear_aod.scenes.errors import SceneError
-from bilinear_aod.scenes.grid import AZIMUTH_STEP_DEG, ELEVATIONS_DEG, N_AZIMUTHS
+from bilinear_aod.scenes.grid import AZIMUTH_STEP_DEG, ELEVATIONS_DEG, N_AZIMUTHS, N_VIEWS
 from bilinear_aod.scenes.render import Camera, Look, Primitive, SceneObject, look_at_camera, render
 
 __all__ = ['OBJECT_LIBRARY', 'SynthConfig', 'generate_dataset', 'layout_scene']
@@ -442,7 +452,9 @@ def patch_places(cfg: SynthConfig) -> tuple[tuple[int, float], ...]:
 def _count_identified(
     objects: list[SceneObject], cfg: SynthConfig, sid: str, target: int, size: int | None = None
 ) -> int:
-    return round(identifiable_fractions(objects, cfg, sid, size, targets=(target,))[target] * 126)
+    return round(
+        identifiable_fractions(objects, cfg, sid, size, targets=(target,))[target] * N_VIEWS
+    )
 
 
 def layout_scene_v2(
@@ -645,7 +657,9 @@ def _accept(objects: list[SceneObject], cfg: SynthConfig, sid: str) -> bool:
     lo_n, hi_n = cfg.map_patch_views
     lo, hi = cfg.side_identifiable_range
     first, *others = TARGET_IDS
-    return lo_n <= round(fracs[first] * 126) <= hi_n and all(lo <= fracs[t] <= hi for t in others)
+    return lo_n <= round(fracs[first] * N_VIEWS) <= hi_n and all(
+        lo <= fracs[t] <= hi for t in others
+    )
 
 
 def _rot(yaw: float) -> np.ndarray:
