@@ -113,23 +113,31 @@ def test_a_view_request_from_fastdds_is_served(launcher: GraphLauncher, synth_ro
         subs = [bus.subscribe(name, items.append) for name, items in got.items()]
         for sub in subs[:2]:  # the server is up and will reach us before Fast DDS asks it
             assert sub.wait_for_publishers(1, 60), launcher.nodes['viewpoint_server'].log()
-        # Three requests (steps 3, 4, 5): one lost to a reader that matched late on a loaded
-        # machine still leaves others to serve.
-        pub = fastdds_pub_view_request(
-            launcher.domain_id, scene=scene_id, index=42, episode='ep-fastdds', step=3, count=3
-        )
-        try:
-            deadline = time.monotonic() + 60
-            while not (got['image'] and got['viewpoint']) and time.monotonic() < deadline:
-                bus.spin_once(0.5)
-            pub.wait_for('done', timeout=30)
-        finally:
-            status = pub.finish()
-    assert status == 0, (pub.lines[-3:], pub.stderr())
+        # Waiting for the server's writers on our side does not mean they have matched our
+        # readers yet (discovery runs both ways, at its own pace on a loaded machine), and a
+        # VOLATILE sample written before that is gone. So: three requests a round (steps 3, 4,
+        # 5), and up to three rounds, each a new Fast DDS participant, until one is served.
+        statuses: list[int] = []
+        for _round in range(3):
+            pub = fastdds_pub_view_request(
+                launcher.domain_id, scene=scene_id, index=42, episode='ep-fastdds', step=3, count=3
+            )
+            try:
+                deadline = time.monotonic() + 30
+                while not (got['image'] and got['viewpoint']) and time.monotonic() < deadline:
+                    bus.spin_once(0.5)
+                pub.wait_for('done', timeout=30)
+            finally:
+                statuses.append(pub.finish())
+            assert statuses[-1] == 0, (pub.lines[-3:], pub.stderr())
+            if got['image'] and got['viewpoint']:
+                break
     assert got['viewpoint'], (got['episode'], pub.lines, launcher.nodes['viewpoint_server'].log())
-    vp, image = got['viewpoint'][0], got['image'][0]
+    images = {m.stamp_ns(i): i for i in got['image']}
+    pairs = [(vp, images[m.stamp_ns(vp)]) for vp in got['viewpoint'] if m.stamp_ns(vp) in images]
+    assert pairs, 'no viewpoint arrived with the image of the same stamp'
+    vp, image = pairs[0]
     assert (vp.episode_id, vp.scene_id, vp.index) == ('ep-fastdds', scene_id, 42)
     assert vp.step in (3, 4, 5)
-    assert m.stamp_ns(image) == m.stamp_ns(vp)
     pixels = Dataset(synth_root).scene(scene_id).image(42)
     assert zlib.crc32(m.image_array(image).tobytes()) == zlib.crc32(pixels.tobytes())
