@@ -76,12 +76,25 @@ __all__ = [
     'optimal_actions',
     'probe_accuracy',
     'probe_samples',
+    'probe_variant',
     'run_probe',
     'train_probe',
 ]
 
 PROBE_VARIANTS: tuple[str, ...] = ('map', 'mop1')
 """Task variants the probe supports (MOP2's box channels are not built here)."""
+
+
+def probe_variant(variant: str) -> str:
+    """The probe that stands for a task variant: MOP2 shares MOP1's.
+
+    The boxes change the networks' input, not the task, and the MOP probe already gets the
+    found flags (a privileged input).
+
+    :param variant: ``map``, ``mop1`` or ``mop2``.
+    :return: ``map`` or ``mop1``.
+    """
+    return 'mop1' if variant == 'mop2' else variant
 
 
 @dataclass(frozen=True)

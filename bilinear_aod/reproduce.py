@@ -200,20 +200,17 @@ def _prepare_data(budget: Budget, data: str | Path | None, out: Path) -> Dataset
 
 
 def _probe(variant: str, dataset: Dataset, budget: Budget, folder: Path) -> dict[str, Any]:
-    """The vision probe's per-episode outcomes on seen and unseen scenes, cached in ``folder``.
+    """The vision probe's per-episode outcomes on seen and unseen scenes, cached in ``folder``
+    (MOP2 shares MOP1's: :func:`bilinear_aod.probe.probe_variant`)."""
+    from bilinear_aod.probe import ProbeConfig, probe_variant, run_probe
 
-    MOP2 shares MOP1's probe: the boxes change the networks' input, not the task, and the
-    probe already gets the found flags (privileged input, said in the report).
-    """
-    from bilinear_aod.probe import ProbeConfig, run_probe
-
-    probe_variant = 'mop1' if variant == 'mop2' else variant
-    cache = folder / f'{probe_variant}.json'
+    name = probe_variant(variant)
+    cache = folder / f'{name}.json'
     if cache.is_file():
         return json.loads(cache.read_text())
     res = run_probe(
         dataset,
-        probe_variant,
+        name,
         ProbeConfig(image_size=budget.image_size, epochs=budget.probe_epochs),
     )
     out = {
@@ -270,7 +267,8 @@ def reproduce_table1(
     from tqdm import tqdm
 
     from bilinear_aod.envs.baselines import make_baseline
-    from bilinear_aod.envs.blind import split_tasks
+    from bilinear_aod.envs.blind import BlindPolicy, fit_blind, split_tasks
+    from bilinear_aod.task import TaskConfig
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -284,12 +282,14 @@ def reproduce_table1(
         runs.append(_Run(v, p, s, res))
     baselines: dict[tuple[str, str], dict[str, Any]] = {}
     for v in variants:
+        # Blind baselines are fitted once, on the seen scenes, whichever split they are scored on.
+        seen_tasks = split_tasks(dataset, 'seen', TaskConfig(variant=v))
+        plans = {k: fit_blind(k, seen_tasks) for k in BLIND_KINDS}
         for name in BASELINE_NAMES:
-            # Blind baselines are fitted on the seen scenes, whichever split they are scored on.
             baselines[(v, name)] = {
                 split: _evaluate_policy(
-                    lambda env, n=name: make_baseline(
-                        n, env, 0, split_tasks(dataset, 'seen', env.config)
+                    lambda env, n=name, plans=plans: (
+                        BlindPolicy(plans[n]) if n in plans else make_baseline(n, env, 0)
                     ),
                     f'aod-{v}',
                     dataset,

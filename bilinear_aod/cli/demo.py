@@ -79,13 +79,15 @@ def ensure_dataset(path: Path, quiet: bool = False) -> Path:
     from bilinear_aod.scenes.synth import GENERATOR_VERSION, SynthConfig, generate_dataset
 
     if (path / 'splits.json').is_file():
-        meta = path / 'synth.json'
-        version = json.loads(meta.read_text()).get('version') if meta.is_file() else None
+        try:  # only a hint: a real T-LESS folder has no synth.json, a damaged one is no error
+            version = json.loads((path / 'synth.json').read_text()).get('version')
+        except (OSError, ValueError, AttributeError):
+            version = None
         if version is not None and version != GENERATOR_VERSION and not quiet:
             print(
                 f'warning: {path} was made by synthetic generator version {version}; the '
-                f'shipped policy was trained on version {GENERATOR_VERSION} (regenerate with: '
-                f'bilinear-aod scenes synth --out {path})',
+                f'default set, on which the documented results were measured, is version '
+                f'{GENERATOR_VERSION} (regenerate with: bilinear-aod scenes synth --out {path})',
                 flush=True,
             )
         return path

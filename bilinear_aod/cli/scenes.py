@@ -236,14 +236,14 @@ def _baseline_rows(
             out[v].update(blind)
             out[v]['best blind'] = {sp: {**blind[k][sp], 'kind': k} for sp, k in best.items()}
     if args.probe:
-        from bilinear_aod.probe import ProbeConfig, run_probe
+        from bilinear_aod.probe import ProbeConfig, probe_variant, run_probe
 
         if not dataset.splits.get('unseen'):
             return out
         for v in variants:
             res = run_probe(
                 dataset,
-                'mop1' if v == 'mop2' else v,
+                probe_variant(v),
                 ProbeConfig(image_size=args.probe_size),
                 progress=not args.json,
             )

@@ -16,11 +16,10 @@ import numpy as np
 
 from bilinear_aod.envs.aod import AODEnv
 from bilinear_aod.envs.blind import BlindPolicy, fit_blind
-from bilinear_aod.names import BASELINE_NAMES as BASELINES
-from bilinear_aod.names import BLIND_KINDS
+from bilinear_aod.names import BASELINE_NAMES, BLIND_KINDS
 from bilinear_aod.task import SceneTask
 
-__all__ = ['BASELINES', 'OraclePolicy', 'Policy', 'QPolicy', 'RandomPolicy', 'make_baseline']
+__all__ = ['OraclePolicy', 'Policy', 'QPolicy', 'RandomPolicy', 'make_baseline']
 
 
 @runtime_checkable
@@ -124,7 +123,7 @@ def make_baseline(
 ) -> Policy:
     """A baseline policy by name.
 
-    :param name: one of :data:`BASELINES`.
+    :param name: one of :data:`bilinear_aod.names.BASELINE_NAMES`.
     :param env: the env it acts in.
     :param seed: seed (random policy).
     :param fit_on: the seen scenes' tasks a blind baseline is fitted on (required for them;
@@ -140,4 +139,4 @@ def make_baseline(
         if not fit_on:
             raise ValueError(f'the blind baseline {name!r} needs the seen scenes to fit on')
         return BlindPolicy(fit_blind(name, fit_on))
-    raise ValueError(f'unknown baseline {name!r}; expected one of {BASELINES}')
+    raise ValueError(f'unknown baseline {name!r}; expected one of {BASELINE_NAMES}')
