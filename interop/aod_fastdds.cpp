@@ -241,6 +241,7 @@ struct Options
   long count = 0;  // 0: no limit
   double timeout = 30.0;
   double wait_match = 10.0;
+  bool go_on_stdin = false;  // after matching, publish only once a line arrives on stdin
   std::string scene = "000001";
   std::string episode;
   uint32_t step = 0;
@@ -266,7 +267,7 @@ std::vector<std::string> split(const std::string & s, char sep)
   std::cerr << "aod_fastdds: " << error << "\n"
     "usage: aod_fastdds sub [--topics a,b] [--count N] [--timeout S] [common]\n"
     "       aod_fastdds pub-view-request --scene S --index I [--episode E] [--step K]\n"
-    "                   [--count N] [--wait-match S] [--frame-id F] [common]\n"
+    "                   [--count N] [--wait-match S] [--frame-id F] [--go-on-stdin] [common]\n"
     "common: [--domain D] [--namespace /aod] [--localhost]\n";
   std::exit(2);
 }
@@ -311,6 +312,8 @@ Options parse(int argc, char ** argv)
       o.timeout = std::stod(value());
     } else if (a == "--wait-match") {
       o.wait_match = std::stod(value());
+    } else if (a == "--go-on-stdin") {
+      o.go_on_stdin = true;
     } else if (a == "--scene") {
       o.scene = value();
     } else if (a == "--episode") {
@@ -579,6 +582,13 @@ int run_pub_view_request(const Options & o)
     Json().str("event", "error").str("error", "no reader matched").str("topic", name).emit();
     status = 3;
   } else {
+    if (o.go_on_stdin) {
+      // The writer has matched the reader; the reader may not yet have matched the writer, and
+      // a volatile reader drops what a writer sent before that. The peer says when it has.
+      Json().str("event", "matched").str("topic", name).emit();
+      std::string line;
+      std::getline(std::cin, line);
+    }
     long count = o.count > 0 ? o.count : 1;
     for (long i = 0; i < count; ++i) {
       msgs::ViewRequest_ msg;

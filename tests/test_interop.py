@@ -51,6 +51,7 @@ class FastDdsProcess:
         env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
         self.proc = subprocess.Popen(
             [str(FASTDDS), *args, '--domain', str(domain), '--localhost'],
+            stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -87,6 +88,12 @@ class FastDdsProcess:
                 return record
         raise AssertionError(f'no {event!r} line from aod_fastdds; got {self.lines[-5:]}')
 
+    def go(self) -> None:
+        """Tell a ``--go-on-stdin`` publisher to start publishing."""
+        assert self.proc.stdin is not None
+        self.proc.stdin.write('go\n')
+        self.proc.stdin.close()
+
     def samples(self) -> list[dict[str, Any]]:
         """Lines that describe a received sample (``topic``, ``type``, ``msg``)."""
         return [r for r in self.lines if 'msg' in r and 'event' not in r]
@@ -119,10 +126,10 @@ def fastdds_sub(domain: int, topics: list[str], count: int, timeout: float = 30)
 
 def fastdds_pub_view_request(domain: int, **fields: Any) -> FastDdsProcess:
     """Start the Fast DDS ViewRequest publisher (``scene``, ``index``, ``episode``, ``step``,
-    ``count``, ``frame_id`` as keyword arguments)."""
+    ``count``, ``frame_id`` as keyword arguments; an empty string passes a bare flag)."""
     args = ['pub-view-request']
     for key, value in fields.items():
-        args += [f'--{key.replace("_", "-")}', str(value)]
+        args += [f'--{key.replace("_", "-")}'] + ([str(value)] if value != '' else [])
     return FastDdsProcess(args, domain)
 
 
@@ -211,10 +218,15 @@ def test_bus_receives_view_requests_from_fastdds(bus: dds.Bus) -> None:
     got: list[Any] = []
     sub = bus.subscribe('view_request', got.append)
     pub = fastdds_pub_view_request(
-        bus.domain_id, scene='000007', index=42, episode='ep-9', step=3, count=3, frame_id='cam'
+        bus.domain_id, scene='000007', index=42, episode='ep-9', step=3, count=3, frame_id='cam',
+        go_on_stdin='',
     )
     try:
+        # Both ends matched before the first sample: a volatile reader drops samples from a
+        # writer it has not matched yet, however reliable the writer.
+        pub.wait_for('matched', timeout=20)
         assert sub.wait_for_publishers(1, 20)
+        pub.go()
         deadline = time.monotonic() + 20
         while len(got) < 3 and time.monotonic() < deadline:
             bus.spin_once(1.0)
