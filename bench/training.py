@@ -99,6 +99,7 @@ def run(scale: Scale, cache: Path) -> list[Row]:
     :return: the rows.
     """
     from bilinear_aod.agents.dqn import DQNAgent, DQNConfig
+    from bilinear_aod.compute import resolve_compute
     from bilinear_aod.envs import make_aod_env
     from bilinear_aod.nets import QNetConfig, build_qnet, forward_flops
 
@@ -125,6 +126,7 @@ def run(scale: Scale, cache: Path) -> list[Row]:
             'ours, contiguous layout': DQNAgent(
                 dqn, net_cfg, shape, n_actions, channels_last=False
             ),
+            'ours, bf16': DQNAgent(dqn, net_cfg, shape, n_actions, precision='bf16'),
         }
         for label, agent in agents.items():
             for obs, a, r, nxt, done in data:
@@ -149,6 +151,8 @@ def run(scale: Scale, cache: Path) -> list[Row]:
     matmul_gflops = 2 * side**3 / med['matmul'] / 1e9
     rows = []
     threads = torch.get_num_threads()
+    auto = resolve_compute('cpu', 'auto')
+    auto_precision, auto_reason = auto.precision, auto.reason.removeprefix('auto: ')
     for kind in ('linear', 'bilinear'):
         ours, sb3 = 1 / med[f'{kind}/ours'], 1 / med[f'{kind}/sb3']
         rows.append(
@@ -163,6 +167,20 @@ def run(scale: Scale, cache: Path) -> list[Row]:
                 command=COMMAND,
                 goal=1.5,
                 note=f'{threads} torch thread; {len(times[f"{kind}/ours"])} updates each',
+            )
+        )
+        bf16 = 1 / med[f'{kind}/ours, bf16']
+        rows.append(
+            Row(
+                NAME,
+                f'training updates/s, {kind}: ours in bf16 autocast (--precision bf16)',
+                bf16,
+                'ours in fp32, same run',
+                ours,
+                'updates/s',
+                higher_is_better=True,
+                command=COMMAND,
+                note=f'--precision auto chooses {auto_precision} here ({auto_reason})',
             )
         )
         plain = 1 / med[f'{kind}/ours, contiguous layout']

@@ -51,6 +51,7 @@ from collections import deque
 from collections.abc import Callable, Mapping
 import csv
 from dataclasses import asdict, dataclass, field, fields, replace
+import logging
 import math
 import os
 from pathlib import Path
@@ -70,6 +71,7 @@ from bilinear_aod.agents.checkpoint import (
     save_checkpoint,
 )
 from bilinear_aod.agents.dqn import DQNAgent, DQNConfig
+from bilinear_aod.compute import resolve_compute
 from bilinear_aod.nets import QNetConfig
 
 __all__ = [
@@ -87,6 +89,8 @@ __all__ = [
     'make_greedy_eval',
     'train',
 ]
+
+_LOG = logging.getLogger(__name__)
 
 EPISODES_CSV = 'episodes.csv'
 """Per-episode metrics file in the run folder."""
@@ -396,6 +400,7 @@ def train(
     eval_callback: EvalCallback | None = None,
     resume: bool = False,
     device: str | torch.device = 'cpu',
+    precision: str = 'fp32',
 ) -> TrainResult:
     """Train a DQN agent online and keep its run folder up to date.
 
@@ -414,13 +419,20 @@ def train(
         :func:`make_greedy_eval`).
     :param resume: continue from the checkpoint in ``out_dir`` (counters, schedules, weights,
         optimizer; the replay buffer too if it was saved). Without one, start a new run.
-    :param device: where the networks run.
+    :param device: where the networks run: ``auto``, ``cpu``, ``cuda``, ``cuda:N`` (see
+        :func:`bilinear_aod.compute.resolve_device`).
+    :param precision: ``fp32``, ``bf16`` or ``auto`` (see :mod:`bilinear_aod.compute`). The
+        choice and its reason are logged and recorded in the config as ``extra.compute``.
     :return: the result, with the agent.
     :raises ValueError: for an unsuitable environment, or when ``out_dir`` already holds a run
         and ``resume`` is false (nothing is overwritten).
     :raises CheckpointError: when the checkpoint to resume does not fit the task, environment
         or settings.
+    :raises ComputeError: for a device or precision this machine cannot provide.
     """
+    compute = resolve_compute(device, precision)
+    _LOG.info('%s', compute.describe())
+    device = compute.torch_device
     cfg = config or TrainConfig()
     run_dir = Path(out_dir)
     ckpt = run_dir / CHECKPOINT_FILE
@@ -438,12 +450,24 @@ def train(
         resumed = resume and ckpt.exists()
         if resumed:
             agent, saved = load_agent(
-                run_dir, task=task, obs_shape=obs_shape, n_actions=n_actions, device=device
+                run_dir,
+                task=task,
+                obs_shape=obs_shape,
+                n_actions=n_actions,
+                device=device,
+                precision=compute.precision,
             )
             _check_resume_configs(ckpt, saved.dqn, saved.net, dqn, net)
         else:
             dqn_cfg = _resolve_dqn(dqn or DQNConfig(), cfg.episodes)
-            agent = DQNAgent(dqn_cfg, net or QNetConfig(), obs_shape, n_actions, device=device)
+            agent = DQNAgent(
+                dqn_cfg,
+                net or QNetConfig(),
+                obs_shape,
+                n_actions,
+                device=device,
+                precision=compute.precision,
+            )
         if cfg.torch_threads is not None:
             torch.set_num_threads(cfg.torch_threads)
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -455,7 +479,7 @@ def train(
 
             tb_dir = cfg.tensorboard_dir or str(run_dir / 'tb')
             writer = SummaryWriter(tb_dir, purge_step=start + 1 if resumed else None)
-        extra = {'train': asdict(cfg)}
+        extra = {'train': asdict(cfg), 'compute': compute.to_dict()}
         env_seed = agent.config.seed if cfg.env_seed is None else cfg.env_seed
         result = TrainResult(run_dir=run_dir, agent=agent, episodes=start, resumed=resumed)
         recent: deque[tuple[float, float]] = deque(maxlen=100)

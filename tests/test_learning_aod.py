@@ -1,7 +1,8 @@
 """Learning evidence on the AOD task itself: a tiny bilinear DQN beats the random policy.
 
 One seen scene of the tiny synthetic set, 32 px observations, narrow streams, 300 episodes
-(about half a minute on two cores). Measured when the test was written: the trained greedy
+(about half a minute on two cores), in fp32 and, where the CPU multiplies bf16 natively, in
+bf16 autocast. Measured when the test was written: the trained greedy
 policy succeeds from 92 % of the start views, the random policy from 59 %, the untrained
 network from far fewer; the margin asserted is set well inside that gap.
 """
@@ -12,6 +13,7 @@ import pytest
 import torch
 
 from bilinear_aod.agents.dqn import DQNConfig
+from bilinear_aod.compute import resolve_compute
 from bilinear_aod.envs import AODEnv
 from bilinear_aod.envs.baselines import QPolicy, make_baseline
 from bilinear_aod.evaluate import evaluate
@@ -21,8 +23,24 @@ from bilinear_aod.task import TaskConfig
 from bilinear_aod.train import TrainConfig, train
 
 
+def _bf16_native() -> bool:
+    return resolve_compute('cpu', 'auto').precision == 'bf16'
+
+
 @pytest.mark.slow
-def test_bilinear_dqn_beats_random_on_a_seen_scene(synth_root, tmp_path):
+@pytest.mark.parametrize(
+    'precision',
+    [
+        'fp32',
+        pytest.param(
+            'bf16',
+            marks=pytest.mark.skipif(
+                not _bf16_native(), reason='this CPU has no bf16 matrix units (AMX/AVX512-BF16)'
+            ),
+        ),
+    ],
+)
+def test_bilinear_dqn_beats_random_on_a_seen_scene(synth_root, tmp_path, precision):
     torch.set_num_threads(1)
     ds = load_dataset(synth_root)
     scene = ds.scene('000001')
@@ -44,7 +62,9 @@ def test_bilinear_dqn_beats_random_on_a_seen_scene(synth_root, tmp_path):
     env = make_env()
     from bilinear_aod.agents.dqn import DQNAgent
 
-    untrained = DQNAgent(dqn, net, env.observation_space.shape, int(env.action_space.n))
+    untrained = DQNAgent(
+        dqn, net, env.observation_space.shape, int(env.action_space.n), precision=precision
+    )
     result = train(
         make_env,
         tmp_path / 'run',
@@ -52,7 +72,10 @@ def test_bilinear_dqn_beats_random_on_a_seen_scene(synth_root, tmp_path):
         dqn=dqn,
         net=net,
         config=TrainConfig(episodes=300, progress=False, tensorboard=False, checkpoint_every=None),
+        device='cpu',
+        precision=precision,
     )
+    assert result.agent.precision == precision
     learned = evaluate(env, QPolicy(result.agent.greedy_policy()))
     random = evaluate(env, make_baseline('random', env, 0))
     before = evaluate(env, QPolicy(untrained.greedy_policy()))

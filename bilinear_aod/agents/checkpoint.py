@@ -425,6 +425,7 @@ def load_agent(
     n_actions: int | None = None,
     device: str | torch.device = 'cpu',
     load_replay: bool = True,
+    precision: str = 'fp32',
 ) -> tuple[DQNAgent, RunConfig]:
     """Rebuild a training agent from a checkpoint, to resume training.
 
@@ -436,6 +437,8 @@ def load_agent(
     :param device: where the networks run.
     :param load_replay: restore ``replay.npz`` when it is beside the checkpoint and from the
         same step (otherwise the buffer starts empty, with a warning if the file was stale).
+    :param precision: ``fp32`` or ``bf16`` (see :class:`DQNAgent`); a run may resume in
+        another precision than it started in (its config records the latest).
     :return: the agent and its config.
     :raises CheckpointError: as :func:`load_checkpoint`, and a mismatch on ``'architecture'``
         when the weights do not fit the configured networks.
@@ -444,7 +447,9 @@ def load_agent(
         run_or_file, task=task, kind=kind, obs_shape=obs_shape, n_actions=n_actions
     )
     cfg = loaded.config
-    agent = DQNAgent(cfg.dqn, cfg.net, cfg.obs_shape, cfg.n_actions, device=device)
+    agent = DQNAgent(
+        cfg.dqn, cfg.net, cfg.obs_shape, cfg.n_actions, device=device, precision=precision
+    )
     try:
         agent.load_state_dict(loaded.agent_state)
     except (RuntimeError, KeyError, ValueError, TypeError) as exc:
@@ -481,6 +486,7 @@ def load_policy(
     n_actions: int | None = None,
     device: str | torch.device = 'cpu',
     backend: Backend = 'auto',
+    precision: str = 'fp32',
 ) -> GreedyPolicy:
     """The greedy policy of a checkpoint's online network, for evaluation and the nodes.
 
@@ -497,6 +503,7 @@ def load_policy(
         saved agent); ``'onnxruntime'``: that or an error (see
         :func:`bilinear_aod.agents.inference.make_q_function`). ONNX Runtime uses
         ``torch.get_num_threads()`` threads.
+    :param precision: ``fp32``, or ``bf16`` (eager PyTorch under bf16 autocast).
     :return: a :class:`GreedyPolicy` (``act(obs) -> int``, ``q_values(obs) -> ndarray``).
     :raises CheckpointError: as :func:`load_agent`.
     :raises InferenceBackendError: for ``backend='onnxruntime'`` where it cannot run.
@@ -513,4 +520,4 @@ def load_policy(
         raise CheckpointMismatchError(
             loaded.path, 'architecture', f'{cfg.net.kind} network of config', str(exc)[:300]
         ) from exc
-    return GreedyPolicy(net.eval(), device, backend)
+    return GreedyPolicy(net.eval(), device, backend, precision)

@@ -36,6 +36,7 @@ import torch.nn.functional as F
 from bilinear_aod.agents.inference import Backend, QFunction, make_q_function
 from bilinear_aod.agents.replay import ReplayBuffer, make_replay
 from bilinear_aod.agents.schedules import LinearSchedule
+from bilinear_aod.compute import autocast
 from bilinear_aod.nets import DuelingQNet, QNetConfig, build_qnet
 
 __all__ = [
@@ -202,6 +203,7 @@ class GreedyPolicy:
     :param device: where it runs.
     :param backend: ``'eager'`` (plain PyTorch), ``'auto'`` or ``'onnxruntime'``; see
         :func:`bilinear_aod.agents.inference.make_q_function`.
+    :param precision: ``fp32`` or ``bf16`` (eager forward passes under bf16 autocast).
     :raises InferenceBackendError: for ``backend='onnxruntime'`` where it cannot run.
     """
 
@@ -210,12 +212,16 @@ class GreedyPolicy:
         net: DuelingQNet,
         device: str | torch.device = 'cpu',
         backend: Backend = 'eager',
+        precision: str = 'fp32',
     ) -> None:
         self.device = torch.device(device)
         self.net = net.to(self.device)
         self.obs_shape = net.obs_shape
         self.n_actions = net.n_actions
-        self.q_function: QFunction = make_q_function(self.net, backend, self.device)
+        self.precision = precision
+        self.q_function: QFunction = make_q_function(
+            self.net, backend, self.device, precision=precision
+        )
         self.backend: str = self.q_function.backend
         """The backend in use (``'onnxruntime'`` or ``'eager'``)."""
 
@@ -228,7 +234,7 @@ class GreedyPolicy:
         """
         if self.backend == 'eager':
             x = _obs_batch(obs, self.obs_shape, self.device)
-            with torch.inference_mode():
+            with torch.inference_mode(), autocast(self.precision, self.device):
                 return self.net(x)[0].float().cpu().numpy()
         arr = np.asarray(obs)
         if arr.shape != self.obs_shape or arr.dtype != np.uint8:
@@ -267,6 +273,10 @@ class DQNAgent:
         channels-last memory layout, which the CPU convolution kernels (oneDNN) run without
         reordering (about 1.1-1.2x faster updates here, ``bench/``); ``False``: the default
         contiguous layout. The numbers are the same up to float rounding.
+    :param precision: ``fp32``, or ``bf16``: forward passes (acting, the Q-values and the
+        targets of an update) under bf16 autocast; the weights, the loss, the TD targets and
+        the optimizer state stay fp32. Resolve ``auto`` with
+        :func:`bilinear_aod.compute.resolve_compute` first.
     """
 
     def __init__(
@@ -278,7 +288,12 @@ class DQNAgent:
         device: str | torch.device = 'cpu',
         *,
         channels_last: bool = True,
+        precision: str = 'fp32',
     ) -> None:
+        if precision not in ('fp32', 'bf16'):
+            raise ValueError(f"precision must be 'fp32' or 'bf16', got {precision!r}")
+        self.precision = precision
+        """``fp32`` or ``bf16``."""
         self.config = config
         self.net_config = net_config
         self.obs_shape = tuple(int(s) for s in obs_shape)
@@ -345,7 +360,7 @@ class DQNAgent:
         :return: ``float32`` ``[n_actions]``.
         """
         x = _obs_batch(obs, self.obs_shape, self.device)
-        with torch.inference_mode():
+        with torch.inference_mode(), autocast(self.precision, self.device):
             return self.online(x)[0].float().cpu().numpy()
 
     def act(self, obs: np.ndarray, epsilon: float | None = None) -> int:
@@ -360,15 +375,15 @@ class DQNAgent:
         eps = self.epsilon if epsilon is None else float(epsilon)
         if self.rng.random() < eps:
             return int(self.rng.integers(self.n_actions))
-        with torch.inference_mode():
-            return int(self.online(x)[0].argmax())
+        with torch.inference_mode(), autocast(self.precision, self.device):
+            return int(self.online(x)[0].float().argmax())
 
     def greedy_policy(self) -> GreedyPolicy:
         """A greedy policy that shares (does not copy) the online network.
 
         :return: the policy; it sees later updates.
         """
-        return GreedyPolicy(self.online, self.device, backend='eager')
+        return GreedyPolicy(self.online, self.device, backend='eager', precision=self.precision)
 
     def observe(
         self,
@@ -434,11 +449,15 @@ class DQNAgent:
         dones = self._as_tensor(batch.dones)
         weights = self._as_tensor(batch.weights)
 
-        q = self.online(obs).gather(1, actions.unsqueeze(1)).squeeze(1)
+        with autocast(self.precision, self.device):
+            q_all = self.online(obs)
+        q = q_all.float().gather(1, actions.unsqueeze(1)).squeeze(1)
         with torch.no_grad():
-            next_target = self.target(next_obs)
-            if cfg.double_dqn:
-                next_actions = self.online(next_obs).argmax(dim=1, keepdim=True)
+            with autocast(self.precision, self.device):
+                next_target = self.target(next_obs).float()
+                next_online = self.online(next_obs).float() if cfg.double_dqn else None
+            if next_online is not None:
+                next_actions = next_online.argmax(dim=1, keepdim=True)
                 next_q = next_target.gather(1, next_actions).squeeze(1)
             else:
                 next_q = next_target.max(dim=1).values

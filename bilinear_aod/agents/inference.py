@@ -29,6 +29,7 @@ import warnings
 import numpy as np
 import torch
 
+from bilinear_aod.compute import autocast
 from bilinear_aod.errors import BilinearAodError
 from bilinear_aod.nets import DuelingQNet
 
@@ -89,13 +90,18 @@ class EagerQFunction:
 
     :param net: the Q-network (its train/eval mode is left as it is).
     :param device: where it runs.
+    :param precision: ``fp32``, or ``bf16`` to run the forward pass under bf16 autocast
+        (:mod:`bilinear_aod.compute`); the Q-values come back as ``float32`` either way.
     """
 
     backend = 'eager'
 
-    def __init__(self, net: DuelingQNet, device: str | torch.device = 'cpu') -> None:
+    def __init__(
+        self, net: DuelingQNet, device: str | torch.device = 'cpu', precision: str = 'fp32'
+    ) -> None:
         self.device = torch.device(device)
         self.net = net
+        self.precision = precision
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Q-values.
@@ -104,7 +110,7 @@ class EagerQFunction:
         :return: ``float32`` ``[B, n_actions]``.
         """
         x = torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
-        with torch.inference_mode():
+        with torch.inference_mode(), autocast(self.precision, self.device):
             return self.net(x).float().cpu().numpy()
 
 
@@ -230,6 +236,7 @@ def make_q_function(
     backend: Backend = 'auto',
     device: str | torch.device = 'cpu',
     threads: int | None = None,
+    precision: str = 'fp32',
 ) -> QFunction:
     """The fastest working Q-value function for a trained network.
 
@@ -237,6 +244,8 @@ def make_q_function(
     :param backend: ``'auto'``, ``'onnxruntime'`` or ``'eager'`` (see the module docstring).
     :param device: where eager PyTorch runs; ONNX Runtime is used on the CPU only.
     :param threads: threads of a fast backend (``None``: ``torch.get_num_threads()``).
+    :param precision: ``fp32``, or ``bf16`` (eager PyTorch under bf16 autocast; ONNX Runtime
+        runs fp32, so ``'auto'`` then means eager).
     :return: a :class:`QFunction`.
     :raises ValueError: for an unknown backend.
     :raises InferenceBackendError: for ``'onnxruntime'`` when it is missing, fails, runs on
@@ -244,8 +253,12 @@ def make_q_function(
     """
     if backend not in get_args(Backend):
         raise ValueError(f"backend must be 'auto', 'onnxruntime' or 'eager', got {backend!r}")
-    eager = EagerQFunction(net, device)
+    eager = EagerQFunction(net, device, precision)
     if backend == 'eager' or (backend == 'auto' and find_spec('onnxruntime') is None):
+        return eager
+    if precision != 'fp32':
+        if backend == 'onnxruntime':
+            raise InferenceBackendError('onnxruntime', f'ONNX Runtime runs fp32, not {precision}')
         return eager  # without the optional package there is nothing to warn about
     try:
         if eager.device.type != 'cpu':

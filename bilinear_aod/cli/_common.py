@@ -97,3 +97,34 @@ def until_sigterm(job: Callable[[], T]) -> T | None:
         return None
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+def _device_arg(text: str) -> str:
+    value = text.strip().lower()
+    head, _, index = value.partition(':')
+    if value in ('auto', 'cpu', 'cuda') or (head == 'cuda' and index.isdigit()):
+        return value
+    raise argparse.ArgumentTypeError(f'{text!r}: expected auto, cpu, cuda or cuda:N')
+
+
+def add_compute_args(parser: argparse.ArgumentParser, default_device: str = 'auto') -> None:
+    """Add ``--device`` and ``--precision`` (see :mod:`bilinear_aod.compute`).
+
+    :param parser: the verb's parser.
+    :param default_device: the default of ``--device``.
+    """
+    parser.add_argument(
+        '--device',
+        type=_device_arg,
+        default=default_device,
+        help=f'where the networks run: auto (CUDA if PyTorch sees one, else the CPU), cpu, '
+        f'cuda, cuda:N ({default_device}); CUDA where there is none is an error',
+    )
+    parser.add_argument(
+        '--precision',
+        choices=('fp32', 'bf16', 'auto'),
+        default='fp32',
+        help="fp32 (the default, the paper's); bf16: forward passes under bf16 autocast, "
+        'weights, loss and optimizer in fp32; auto: bf16 where the GPU or CPU has bf16 matrix '
+        'units (AMX, or AVX512-BF16 where it measures faster), else fp32',
+    )

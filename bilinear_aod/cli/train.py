@@ -5,10 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+import sys
 from typing import Any
 
 from bilinear_aod.cli import CliError
-from bilinear_aod.cli._common import add_data_arg, add_json_arg, emit_json
+from bilinear_aod.cli._common import add_compute_args, add_data_arg, add_json_arg, emit_json
 from bilinear_aod.paths import default_data_dir
 
 __all__ = ['load_config_file', 'register']
@@ -58,7 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument('--resume', action='store_true', help='continue the run in --out')
     p.add_argument('--threads', type=int, default=None, help='torch CPU threads')
-    p.add_argument('--device', default='cpu', help='torch device (cpu, cuda)')
+    add_compute_args(p)
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     add_json_arg(p)
     p.set_defaults(func=_run)
@@ -93,6 +94,7 @@ def load_config_file(path: Path) -> dict[str, dict[str, Any]]:
 def _run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
+    from bilinear_aod.compute import resolve_compute
     from bilinear_aod.experiments import BUDGETS, env_factory, make_env, task_family
     from bilinear_aod.nets import QNetConfig
     from bilinear_aod.train import make_greedy_eval, train
@@ -147,6 +149,9 @@ def _run(args: argparse.Namespace) -> int:
             f'{args.out} already holds a run; pass --resume to continue it (with a larger '
             '--episodes) or choose another --out'
         )
+    compute = resolve_compute(args.device, args.precision)
+    if not args.json:
+        print(compute.describe(), file=sys.stderr)
     result = train(
         env_factory(args.task, data, image_size),
         args.out,
@@ -157,6 +162,7 @@ def _run(args: argparse.Namespace) -> int:
         eval_callback=eval_cb,
         resume=args.resume,
         device=args.device,
+        precision=args.precision,
     )
     summary = {
         'run_dir': str(result.run_dir),
@@ -164,6 +170,8 @@ def _run(args: argparse.Namespace) -> int:
         'policy': args.policy,
         'episodes': result.episodes,
         'resumed': result.resumed,
+        'device': compute.device,
+        'precision': compute.precision,
         'last_100_success': _tail_mean(result.history, 'charts/success'),
         'last_100_return': _tail_mean(result.history, 'charts/episodic_return'),
     }
