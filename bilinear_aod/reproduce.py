@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+import functools
 import json
 import os
 from pathlib import Path
@@ -24,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from bilinear_aod.executor import ExecutorConfig, Job, run_jobs
 from bilinear_aod.experiments import Budget, env_factory, make_env, task_family
 from bilinear_aod.names import BASELINE_NAMES, BLIND_KINDS
 from bilinear_aod.scenes.dataset import Dataset, load_dataset
@@ -122,15 +124,34 @@ def _evaluate_policy(
     }
 
 
-def _train_and_evaluate(
+@functools.cache
+def _dataset_at(root: str) -> Dataset:
+    return load_dataset(root)
+
+
+def table1_job(
+    run_dir: Path,
     variant: str,
     policy: str,
     seed: int,
-    dataset: Dataset,
+    data_root: str,
     budget: Budget,
-    run_dir: Path,
-    progress: bool,
+    device: str = 'cpu',
+    precision: str = 'fp32',
 ) -> dict[str, Any]:
+    """Train one Table 1 run (``aod-<variant>``, ``policy``, ``seed``) and evaluate it greedily
+    on the seen and unseen scenes; a run folder with ``result.json`` is not trained again.
+
+    :param run_dir: the run folder.
+    :param variant: ``map``, ``mop1`` or ``mop2``.
+    :param policy: ``linear`` or ``bilinear``.
+    :param seed: the seed.
+    :param data_root: the dataset's folder (on a cluster: the same path on every machine).
+    :param budget: the budget.
+    :param device: ``--device``.
+    :param precision: ``--precision``.
+    :return: the result (also written to ``run_dir/result.json``).
+    """
     from bilinear_aod.agents.checkpoint import load_policy
     from bilinear_aod.envs.baselines import QPolicy
     from bilinear_aod.train import BEST_DIR, make_greedy_eval, train
@@ -139,6 +160,7 @@ def _train_and_evaluate(
     result_file = run_dir / 'result.json'
     if result_file.is_file():
         return json.loads(result_file.read_text())
+    dataset = _dataset_at(data_root)
     t0 = time.perf_counter()
     net = budget.net_config(task, policy)
     select: dict[str, Any] = {}
@@ -155,20 +177,26 @@ def _train_and_evaluate(
         task=task,
         dqn=budget.dqn_config(task, seed),
         net=net,
-        config=budget.train_config(task, progress=progress, tensorboard=False, **select),
+        config=budget.train_config(task, progress=False, tensorboard=False, **select),
         eval_callback=eval_cb,
         resume=(run_dir / 'checkpoint.pt').exists(),
+        device=device,
+        precision=precision,
     )
     train_s = time.perf_counter() - t0
-    chosen = run_dir / BEST_DIR if (run_dir / BEST_DIR / 'checkpoint.pt').is_file() else run_dir
-    greedy = QPolicy(load_policy(chosen), policy)
+    best = (run_dir / BEST_DIR / 'checkpoint.pt').is_file()
+    chosen = run_dir / BEST_DIR if best else run_dir
+    compute = trained.agent.precision
+    greedy = QPolicy(load_policy(chosen, device=trained.agent.device, precision=compute), policy)
     result = {
         'variant': variant,
         'policy': policy,
         'seed': seed,
         'train_seconds': train_s,
         'episodes': trained.episodes,
-        'evaluated': str(chosen.relative_to(run_dir.parent.parent)),
+        'evaluated': f'runs/{run_dir.name}/{BEST_DIR}' if best else f'runs/{run_dir.name}',
+        'precision': compute,
+        'device': str(trained.agent.device),
         'seen': _evaluate_policy(lambda env: greedy, task, dataset, 'seen', budget),
         'unseen': _evaluate_policy(lambda env: greedy, task, dataset, 'unseen', budget),
     }
@@ -251,6 +279,10 @@ def reproduce_table1(
     seeds: Sequence[int] | None = None,
     progress: bool = True,
     command: str = '',
+    *,
+    executor: ExecutorConfig | None = None,
+    device: str = 'cpu',
+    precision: str = 'fp32',
 ) -> dict[str, Any]:
     """Train and evaluate every method of Table 1; write ``report.md``, ``table1.json``, PNGs.
 
@@ -262,10 +294,12 @@ def reproduce_table1(
     :param seeds: seeds (the budget's by default).
     :param progress: progress bars.
     :param command: the command line, recorded in the report.
-    :return: the aggregated table.
+    :param executor: where the training runs execute (default: here, in order).
+    :param device: ``--device`` of every run.
+    :param precision: ``--precision`` of every run.
+    :return: the aggregated table; ``failed`` lists the runs that failed (name, error), which
+        the rows leave out.
     """
-    from tqdm import tqdm
-
     from bilinear_aod.envs.baselines import make_baseline
     from bilinear_aod.envs.blind import BlindPolicy, fit_blind, split_tasks
     from bilinear_aod.task import TaskConfig
@@ -275,11 +309,17 @@ def reproduce_table1(
     t0 = time.perf_counter()
     dataset = _prepare_data(budget, data, out)
     seeds = tuple(seeds) if seeds is not None else budget.seeds
-    jobs = [(v, p, s) for v in variants for p in policies for s in seeds]
-    runs: list[_Run] = []
-    for v, p, s in tqdm(jobs, desc='table1 runs', disable=not progress):
-        res = _train_and_evaluate(v, p, s, dataset, budget, out / 'runs' / f'{v}-{p}-s{s}', False)
-        runs.append(_Run(v, p, s, res))
+    keys = [(v, p, s) for v in variants for p in policies for s in seeds]
+    root = str(Path(dataset.root).resolve())
+    jobs = [
+        Job(f'{v}-{p}-s{s}', table1_job, (v, p, s, root, budget, device, precision))
+        for v, p, s in keys
+    ]
+    outcomes = run_jobs(jobs, out / 'runs', executor, progress)
+    runs = [
+        _Run(v, p, s, o.result) for (v, p, s), o in zip(keys, outcomes) if o.result is not None
+    ]
+    failed = [{'run': o.name, 'error': o.error, 'host': o.host} for o in outcomes if not o.ok]
     baselines: dict[tuple[str, str], dict[str, Any]] = {}
     for v in variants:
         # Blind baselines are fitted once, on the seen scenes, whichever split they are scored on.
@@ -306,6 +346,8 @@ def reproduce_table1(
             for split in ('seen', 'unseen'):
                 if p in policies:
                     per_seed = [r.result[split] for r in runs if r.variant == v and r.policy == p]
+                    if not per_seed:
+                        continue
                 else:
                     per_seed = [baselines[(v, p)][split]]
                 succ = [np.array(e['success']) for e in per_seed]
@@ -313,7 +355,11 @@ def reproduce_table1(
                 row[f'sr_{split}'] = bootstrap_ci(succ)
                 row[f'apl_{split}'] = bootstrap_ci(lens)
                 row[f'episodes_{split}'] = int(sum(len(s) for s in succ))
-            row['seeds'] = len(seeds) if p in policies else 1
+            if 'sr_seen' not in row:  # every seed of this method failed
+                continue
+            row['seeds'] = (
+                sum(r.variant == v and r.policy == p for r in runs) if p in policies else 1
+            )
             rows.append(row)
         rows.append(_best_blind(rows, v))
     wall = time.perf_counter() - t0
@@ -324,6 +370,9 @@ def reproduce_table1(
         'rows': rows,
         'wall_seconds': wall,
         'train_seconds': sum(r.result['train_seconds'] for r in runs),
+        'failed': failed,
+        'executor': (executor or ExecutorConfig()).kind,
+        'compute': _compute_summary([r.result for r in runs]),
         'machine': _machine(),
         'command': command,
         'date': time.strftime('%Y-%m-%d'),
@@ -333,6 +382,68 @@ def reproduce_table1(
     _plot_training(runs, variants, policies, out / 'training_curves.png')
     (out / 'report.md').write_text(_table1_markdown(table, variants, policies))
     return table
+
+
+def fig5_job(
+    run_dir: Path,
+    task: str,
+    policy: str,
+    seed: int,
+    budget: Budget,
+    device: str = 'cpu',
+    precision: str = 'fp32',
+) -> dict[str, Any]:
+    """Train one Fig. 5 run; a run folder with ``done.json`` is not trained again, one with
+    only a checkpoint resumes.
+
+    :param run_dir: the run folder.
+    :param task: ``gridworld10`` or ``gridworld20``.
+    :param policy: ``linear`` or ``bilinear``.
+    :param seed: the seed.
+    :param budget: the budget.
+    :param device: ``--device``.
+    :param precision: ``--precision``.
+    :return: ``{'episodes': N}``.
+    """
+    from bilinear_aod.train import train
+
+    done = run_dir / 'done.json'
+    if done.is_file():
+        return json.loads(done.read_text())
+    trained = train(
+        env_factory(task, None, budget.image_size),
+        run_dir,
+        task=task,
+        dqn=budget.dqn_config(task, seed),
+        net=budget.net_config(task, policy),
+        config=budget.train_config(task, progress=False, tensorboard=False),
+        resume=(run_dir / 'checkpoint.pt').exists(),
+        device=device,
+        precision=precision,
+    )
+    result = {'episodes': trained.episodes}
+    done.write_text(json.dumps(result) + '\n')
+    return result
+
+
+def _failed_lines(failed: Sequence[dict[str, Any]]) -> list[str]:
+    if not failed:
+        return []
+    lines = [
+        f'**{len(failed)} run(s) failed** and are left out of the table (rerun the same command '
+        'to retry them; finished runs are kept):',
+        '',
+    ]
+    for f in failed:
+        first = (f['error'] or '').splitlines()[0]
+        where = f' on {f["host"]}' if f.get('host') else ''
+        lines.append(f'- `{f["run"]}`{where}: {first}')
+    return [*lines, '']
+
+
+def _compute_summary(results: Sequence[dict[str, Any]]) -> str:
+    seen = sorted({(r.get('device', 'cpu'), r.get('precision', 'fp32')) for r in results})
+    return '; '.join(f'{d}, {p}' for d, p in seen) or 'none'
 
 
 def _table1_markdown(
@@ -347,10 +458,12 @@ def _table1_markdown(
         f'- data: `{table["data"]}`; seeds {table["seeds"]}; every start view of the '
         + ('evaluated scenes' if b['eval_scenes'] else 'seen and unseen scenes')
         + (f' (every {b["eval_stride"]}th start view)' if b['eval_stride'] > 1 else ''),
-        f'- machine: {table["machine"]}',
+        f'- machine: {table["machine"]}; runs on {table.get("compute", "cpu, fp32")}, '
+        f'executor {table.get("executor", "local")}',
         f'- date: {table["date"]}; wall time {table["wall_seconds"] / 60:.1f} min '
         f'(training {table["train_seconds"] / 60:.1f} min)',
         '',
+        *_failed_lines(table.get('failed', [])),
         'Mean over seeds, 95 % bootstrap interval in brackets (seeds, then episodes). APL is '
         'over successful episodes. Paper: the figures of its Table 1 on T-LESS, for reference '
         '(a different dataset).',
@@ -493,6 +606,10 @@ def reproduce_fig5(
     seeds: Sequence[int] | None = None,
     progress: bool = True,
     command: str = '',
+    *,
+    executor: ExecutorConfig | None = None,
+    device: str = 'cpu',
+    precision: str = 'fp32',
 ) -> dict[str, Any]:
     """Train linear and bilinear on the Grid Worlds and plot the average score over training.
 
@@ -503,38 +620,37 @@ def reproduce_fig5(
     :param seeds: seeds (the budget's by default).
     :param progress: progress bars.
     :param command: the command line, recorded in the report.
-    :return: a summary.
+    :param executor: where the training runs execute (default: here, in order).
+    :param device: ``--device`` of every run.
+    :param precision: ``--precision`` of every run.
+    :return: a summary; ``failed`` lists the runs that failed.
     """
     import matplotlib
 
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    from tqdm import tqdm
-
-    from bilinear_aod.train import train
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     seeds = tuple(seeds) if seeds is not None else budget.seeds
     summary: dict[str, Any] = {'runs': {}}
-    jobs = [(t, p, s) for t in tasks for p in policies for s in seeds]
-    for t, p, s in tqdm(jobs, desc='fig5 runs', disable=not progress):
-        assert task_family(t) == 'gridworld'
-        run_dir = out / 'runs' / f'{t}-{p}-s{s}'
-        if not (run_dir / 'done.json').is_file():  # not trained, or interrupted: (re)start
-            train(
-                env_factory(t, None, budget.image_size),
-                run_dir,
-                task=t,
-                dqn=budget.dqn_config(t, s),
-                net=budget.net_config(t, p),
-                config=budget.train_config(t, progress=False, tensorboard=False),
-                resume=(run_dir / 'checkpoint.pt').exists(),
-            )
-            (run_dir / 'done.json').write_text('{}\n')
-        ret = _episode_column(run_dir, 'charts/episodic_return')
-        summary['runs'][f'{t}-{p}-s{s}'] = {
+    for t in tasks:
+        if task_family(t) != 'gridworld':
+            raise ValueError(f'fig5 trains Grid World tasks, not {t!r}')
+    keys = [(t, p, s) for t in tasks for p in policies for s in seeds]
+    jobs = [
+        Job(f'{t}-{p}-s{s}', fig5_job, (t, p, s, budget, device, precision)) for t, p, s in keys
+    ]
+    outcomes = run_jobs(jobs, out / 'runs', executor, progress)
+    summary['failed'] = [
+        {'run': o.name, 'error': o.error, 'host': o.host} for o in outcomes if not o.ok
+    ]
+    for outcome in outcomes:
+        if not outcome.ok:
+            continue
+        ret = _episode_column(out / 'runs' / outcome.name, 'charts/episodic_return')
+        summary['runs'][outcome.name] = {
             'episodes': int(ret.size),
             'last_10pct_score': float(ret[-max(1, ret.size // 10) :].mean()) if ret.size else None,
         }
@@ -572,6 +688,7 @@ def reproduce_fig5(
             'wall_seconds': time.perf_counter() - t0,
             'machine': _machine(),
             'command': command,
+            'executor': (executor or ExecutorConfig()).kind,
         }
     )
     (out / 'fig5.json').write_text(json.dumps(summary, indent=1) + '\n')
@@ -580,8 +697,10 @@ def reproduce_fig5(
         '',
         f'- command: `{command}`',
         f'- budget: **{budget.name}** ({budget.notes}); seeds {list(seeds)}',
-        f'- machine: {summary["machine"]}; wall time {summary["wall_seconds"] / 60:.1f} min',
+        f'- machine: {summary["machine"]}; wall time {summary["wall_seconds"] / 60:.1f} min; '
+        f'executor {summary["executor"]}',
         '',
+        *_failed_lines(summary['failed']),
         '| run | episodes | score, last 10 % of episodes |',
         '|---|---:|---:|',
     ]

@@ -24,6 +24,7 @@ from tqdm.auto import tqdm
 
 from bilinear_aod.agents.checkpoint import CHECKPOINT_FILE, save_checkpoint
 from bilinear_aod.agents.dqn import DQNAgent, DQNConfig
+from bilinear_aod.compute import resolve_compute
 from bilinear_aod.envs.observation import make_observation, observation_shape
 from bilinear_aod.errors import BilinearAodError
 from bilinear_aod.experiments import task_variant
@@ -137,6 +138,7 @@ def train_offline(
     eval_callback: Callable[[DQNAgent, int], Mapping[str, float] | None] | None = None,
     eval_every: int | None = None,
     device: str = 'cpu',
+    precision: str = 'fp32',
 ) -> OfflineResult:
     """Train from bags.
 
@@ -148,7 +150,8 @@ def train_offline(
     :param config: offline settings.
     :param eval_callback: ``callback(agent, updates_done)`` returning metrics to log.
     :param eval_every: call it every this many updates.
-    :param device: torch device.
+    :param device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N`` (:mod:`bilinear_aod.compute`).
+    :param precision: ``fp32``, ``bf16`` or ``auto``; recorded as ``extra.compute``.
     :return: the result.
     :raises OfflineDataError: when the bags hold no trainable episode, or actions that do not
         fit the task's action space.
@@ -156,6 +159,7 @@ def train_offline(
     """
     from bilinear_aod.episodes import iter_transitions
 
+    compute = resolve_compute(device, precision)
     cfg = config or OfflineConfig()
     run_dir = Path(out_dir)
     if (run_dir / CHECKPOINT_FILE).exists():
@@ -188,7 +192,14 @@ def train_offline(
         learning_starts=0,
         per_beta_anneal_episodes=None,
     )
-    agent = DQNAgent(dqn_cfg, net, obs_shape, tcfg.n_actions, device)
+    agent = DQNAgent(
+        dqn_cfg,
+        net,
+        obs_shape,
+        tcfg.n_actions,
+        compute.torch_device,
+        precision=compute.precision,
+    )
     for tr in transitions:
         done = tr.terminated or (tr.truncated and not dqn_cfg.bootstrap_on_truncation)
         agent.replay.add(tr.obs, tr.action, tr.reward, tr.next_obs, done)
@@ -203,7 +214,8 @@ def train_offline(
             'bags': [str(b) for b in bags],
             'transitions': len(transitions),
             'episodes_by_policy': by_policy,
-        }
+        },
+        'compute': compute.to_dict(),
     }
     best: dict[str, float] | None = None
     with (run_dir / OFFLINE_CSV).open('w', newline='') as fh:

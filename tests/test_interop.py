@@ -218,7 +218,13 @@ def test_bus_receives_view_requests_from_fastdds(bus: dds.Bus) -> None:
     got: list[Any] = []
     sub = bus.subscribe('view_request', got.append)
     pub = fastdds_pub_view_request(
-        bus.domain_id, scene='000007', index=42, episode='ep-9', step=3, count=3, frame_id='cam',
+        bus.domain_id,
+        scene='000007',
+        index=42,
+        episode='ep-9',
+        step=3,
+        count=3,
+        frame_id='cam',
         go_on_stdin='',
     )
     try:

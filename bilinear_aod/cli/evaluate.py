@@ -8,7 +8,13 @@ from pathlib import Path
 from typing import Any
 
 from bilinear_aod.cli import CliError
-from bilinear_aod.cli._common import add_data_arg, add_json_arg, emit_json, jsonable
+from bilinear_aod.cli._common import (
+    add_compute_args,
+    add_data_arg,
+    add_json_arg,
+    emit_json,
+    jsonable,
+)
 from bilinear_aod.names import BASELINE_NAMES, BLIND_KINDS
 from bilinear_aod.paths import default_data_dir
 
@@ -53,6 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         '--out', type=Path, default=None, help='folder for eval.json, eval.md, trajectories.png'
     )
+    add_compute_args(p, default_device='cpu')
     add_json_arg(p)
     p.set_defaults(func=_run)
 
@@ -75,6 +82,7 @@ def _run(args: argparse.Namespace) -> int:
     image_size = args.image_size
     if args.checkpoint is not None:
         from bilinear_aod.agents.checkpoint import load_policy, read_run_config
+        from bilinear_aod.compute import resolve_compute
 
         cfg = read_run_config(args.checkpoint)
         ck_variant = _variant_of_task(cfg.task)
@@ -94,10 +102,15 @@ def _run(args: argparse.Namespace) -> int:
     image_size = image_size or 64
     env = make_aod_env(dataset, split=args.split, variant=variant, image_size=image_size)
     if args.checkpoint is not None:
+        compute = resolve_compute(args.device, args.precision)
         greedy = load_policy(
             args.checkpoint,
             obs_shape=env.observation_space.shape,
             n_actions=int(env.action_space.n),
+            device=compute.torch_device,
+            precision=compute.precision,
+            # ONNX Runtime runs on the CPU: another device means eager PyTorch there
+            backend='auto' if compute.device == 'cpu' else 'eager',
         )
         policies.append(('checkpoint', QPolicy(greedy)))
         names = () if args.no_baselines else BASELINE_NAMES

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from bilinear_aod.cli import CliError
-from bilinear_aod.cli._common import add_data_arg, add_json_arg, emit_json
+from bilinear_aod.cli._common import add_compute_args, add_data_arg, add_json_arg, emit_json
 from bilinear_aod.paths import default_data_dir
 
 __all__ = ['register']
@@ -57,6 +57,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--threads', type=int, default=None, help='torch CPU threads')
+    add_compute_args(p)
     add_data_arg(p)
     p.add_argument('--no-eval', action='store_true', help='skip the in-process evaluation')
     add_json_arg(p)
@@ -111,6 +112,8 @@ def _run(args: argparse.Namespace) -> int:
         config=cfg,
         eval_callback=callback,
         eval_every=args.select_every,
+        device=args.device,
+        precision=args.precision,
     )
     report: dict[str, Any] = {
         'run_dir': str(result.run_dir),
