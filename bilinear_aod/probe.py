@@ -61,7 +61,7 @@ from bilinear_aod.envs.observation import make_observation
 from bilinear_aod.evaluate import EvalResult, evaluate
 from bilinear_aod.nets.trunk import preprocess_obs
 from bilinear_aod.scenes.dataset import Dataset
-from bilinear_aod.scenes.grid import DIRECTIONS
+from bilinear_aod.scenes.grid import mirrored_actions
 from bilinear_aod.task import UNREACHABLE, SceneTask
 
 __all__ = [
@@ -479,19 +479,6 @@ def probe_accuracy(net: ProbeNet, samples: ProbeSamples) -> float:
     """
     pred = _predict(net, samples)
     return float(samples.optimal[np.arange(len(samples)), pred].mean())
-
-
-def mirrored_actions(n_actions: int) -> np.ndarray:
-    """For each action id, the id of its mirror image (left and right swapped).
-
-    :param n_actions: size of the action space (4 directions x step sizes).
-    :return: the permutation, an involution.
-    """
-    steps = n_actions // len(DIRECTIONS)
-    swap = {DIRECTIONS.index('left'): DIRECTIONS.index('right')}
-    swap.update({v: k for k, v in swap.items()})
-    perm = [swap.get(a // steps, a // steps) * steps + a % steps for a in range(n_actions)]
-    return np.asarray(perm, dtype=np.int64)
 
 
 def train_probe(

@@ -358,3 +358,48 @@ def test_weights_of_another_architecture(tmp_path):
         load_policy(tmp_path)
     with pytest.raises(CheckpointMismatchError, match='architecture'):
         load_agent(tmp_path)
+
+
+class _AlwaysFlip:
+    def random(self, n: int) -> np.ndarray:
+        return np.zeros(n)
+
+
+def test_mirror_augment_learns_the_mirrored_transition():
+    from bilinear_aod.scenes.grid import mirrored_actions
+
+    net = QNetConfig(kind='bilinear', channels=(4, 4, 6, 6, 6))
+    base = {'batch_size': 1, 'buffer_size': 4, 'learning_starts': 1, 'prioritized': False}
+    rng = np.random.default_rng(5)
+    obs = rng.integers(0, 255, (3, 16, 16), dtype=np.uint8)
+    nxt = rng.integers(0, 255, (3, 16, 16), dtype=np.uint8)
+    action = 1  # a 'left' move; its mirror is a 'right' move of the same size
+    perm = mirrored_actions(16)
+    assert perm[action] != action and perm[perm[action]] == action
+    mirrored = DQNAgent(DQNConfig(**base, mirror_augment=True), net, (3, 16, 16), 16)
+    mirrored.aug_rng = _AlwaysFlip()
+    mirrored.replay.add(obs, action, 1.0, nxt, False)
+    plain = DQNAgent(DQNConfig(**base), net, (3, 16, 16), 16)
+    plain.replay.add(obs[:, :, ::-1].copy(), int(perm[action]), 1.0, nxt[:, :, ::-1].copy(), False)
+    mirrored.update()
+    plain.update()
+    for a, b in zip(mirrored.online.parameters(), plain.online.parameters(), strict=True):
+        torch.testing.assert_close(a, b)
+
+
+def test_mirror_augment_off_draws_nothing_and_needs_view_grid_actions():
+    net = QNetConfig(kind='linear', channels=(4, 4, 6, 6, 6))
+    agent = DQNAgent(
+        DQNConfig(batch_size=2, buffer_size=4, learning_starts=2), net, (3, 16, 16), 16
+    )
+    before = agent.aug_rng.bit_generator.state
+    for i in range(2):
+        agent.replay.add(
+            np.zeros((3, 16, 16), np.uint8), i, 0.0, np.zeros((3, 16, 16), np.uint8), True
+        )
+    agent.update()
+    assert agent.aug_rng.bit_generator.state == before
+    with pytest.raises(ValueError, match='mirror_augment'):
+        DQNAgent(DQNConfig(mirror_augment=True), net, (1, 10, 10), 4)
+    with pytest.raises(ValueError, match='mirror_augment'):
+        DQNAgent(DQNConfig(mirror_augment=True), net, (3, 16, 16), 6)

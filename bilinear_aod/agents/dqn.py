@@ -38,6 +38,7 @@ from bilinear_aod.agents.replay import ReplayBuffer, make_replay
 from bilinear_aod.agents.schedules import LinearSchedule
 from bilinear_aod.compute import autocast
 from bilinear_aod.nets import DuelingQNet, QNetConfig, build_qnet
+from bilinear_aod.scenes.grid import DIRECTIONS, mirrored_actions
 
 __all__ = [
     'TASK_TARGET_UPDATE_EPISODES',
@@ -111,6 +112,13 @@ class DQNConfig:
     bootstrap_on_truncation: bool = False
     """``False`` (the paper): an episode cut at its step limit is terminal, no bootstrap from
     its last observation. ``True``: bootstrap there, treating the cut as a time limit only."""
+    mirror_augment: bool = False
+    """Augmentation (not in the paper): each sampled transition is, with probability 1/2,
+    replaced by its mirror image: both observations flipped left-right and the action's left
+    and right swapped (:func:`bilinear_aod.scenes.grid.mirrored_actions`). A mirrored AOD
+    scene is a scene of the same kind, so the agent sees twice the arrangements and has to
+    read the direction from the image. For image-only observations on the view grid's
+    action space (AOD MAP and MOP1), not Grid World."""
     seed: int = 0
     """Seed of the network's initial weights, exploration and replay sampling."""
 
@@ -311,6 +319,17 @@ class DQNAgent:
         self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.lr)
         self.rng = np.random.default_rng(act_seed)
         """Exploration generator."""
+        self.mirror_perm: torch.Tensor | None = None
+        """The action permutation of mirror augmentation (``None``: off)."""
+        if config.mirror_augment:
+            if self.obs_shape[0] != 3 or self.n_actions % len(DIRECTIONS):
+                raise ValueError(
+                    'mirror_augment needs RGB observations and view-grid actions (AOD MAP, '
+                    f'MOP1), not observations {self.obs_shape} with {self.n_actions} actions'
+                )
+            self.mirror_perm = torch.from_numpy(mirrored_actions(self.n_actions)).to(self.device)
+        self.aug_rng = np.random.default_rng(np.random.SeedSequence(config.seed).spawn(4)[3])
+        """Augmentation generator (drawn from only with ``mirror_augment``)."""
         self.replay: ReplayBuffer = make_replay(
             config.prioritized,
             config.buffer_size,
@@ -442,9 +461,16 @@ class DQNAgent:
         cfg = self.config
         beta = self.beta
         batch = self.replay.sample(cfg.batch_size, beta)
-        obs = self._as_tensor(batch.obs).contiguous(memory_format=self.memory_format)
-        next_obs = self._as_tensor(batch.next_obs).contiguous(memory_format=self.memory_format)
+        obs = self._as_tensor(batch.obs)
+        next_obs = self._as_tensor(batch.next_obs)
         actions = self._as_tensor(batch.actions)
+        if self.mirror_perm is not None:
+            flip = self._as_tensor(self.aug_rng.random(len(actions)) < 0.5)
+            obs = torch.where(flip[:, None, None, None], obs.flip(-1), obs)
+            next_obs = torch.where(flip[:, None, None, None], next_obs.flip(-1), next_obs)
+            actions = torch.where(flip, self.mirror_perm[actions], actions)
+        obs = obs.contiguous(memory_format=self.memory_format)
+        next_obs = next_obs.contiguous(memory_format=self.memory_format)
         rewards = self._as_tensor(batch.rewards)
         dones = self._as_tensor(batch.dones)
         weights = self._as_tensor(batch.weights)
@@ -501,6 +527,7 @@ class DQNAgent:
                 'target_syncs': self.target_syncs,
             },
             'rng': json.dumps(self.rng.bit_generator.state),
+            'aug_rng': json.dumps(self.aug_rng.bit_generator.state),
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -518,3 +545,5 @@ class DQNAgent:
         self.updates = int(counters['updates'])
         self.target_syncs = int(counters['target_syncs'])
         self.rng.bit_generator.state = json.loads(state['rng'])
+        if 'aug_rng' in state:  # checkpoints from before augmentation existed lack it
+            self.aug_rng.bit_generator.state = json.loads(state['aug_rng'])

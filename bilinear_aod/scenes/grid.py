@@ -25,6 +25,7 @@ __all__ = [
     'N_VIEWS',
     'ViewGrid',
     'GRID',
+    'mirrored_actions',
 ]
 
 ELEVATIONS_DEG: tuple[float, ...] = (15.0, 25.0, 35.0, 45.0, 55.0, 65.0, 75.0)
@@ -37,6 +38,21 @@ N_VIEWS = N_ELEVATIONS * N_AZIMUTHS
 
 DIRECTIONS: tuple[str, ...] = ('left', 'right', 'up', 'down')
 """Move directions in action-id order (``NextView.LEFT`` .. ``NextView.DOWN``)."""
+
+
+def mirrored_actions(n_actions: int) -> np.ndarray:
+    """For each action id, the id of its mirror image (left and right swapped): what an agent
+    does in a scene flipped left-right where it did the action in the scene itself.
+
+    :param n_actions: size of the action space (4 directions x step sizes).
+    :return: the permutation, an involution.
+    """
+    steps = n_actions // len(DIRECTIONS)
+    swap = {DIRECTIONS.index('left'): DIRECTIONS.index('right')}
+    swap.update({v: k for k, v in swap.items()})
+    perm = [swap.get(a // steps, a // steps) * steps + a % steps for a in range(n_actions)]
+    return np.asarray(perm, dtype=np.int64)
+
 
 # (d_row, d_col) per direction. 'left' turns the camera clockwise seen from above (the scene
 # appears to rotate left in the image); the convention is only a name, but it is fixed.
