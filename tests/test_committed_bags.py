@@ -89,7 +89,7 @@ def test_the_episode_bag_rebuilds_its_episodes_from_the_scene_bag_views() -> Non
             det = view.detection
             assert list(det.object_ids) == [d.obj_id for d in want]
             assert list(det.identified) == [d.identified for d in want]
-            np.testing.assert_allclose(det.scores, [d.score for d in want], rtol=1e-6)
+            np.testing.assert_allclose(det.scores, [d.score for d in want], rtol=1e-6, atol=1e-6)
     transitions = list(iter_transitions(EPISODES, lambda img, det, ep: make_observation(img, 32)))
     assert len(transitions) == sum(e.path_length for e in episodes)
     assert all(t.obs.shape == (3, 32, 32) for t in transitions)

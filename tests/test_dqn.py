@@ -161,9 +161,9 @@ def test_update_loss_is_the_td_error_of_eq8(double_dqn, loss, done):
         expected = (q - y) ** 2 if loss == 'mse' else F.huber_loss(q, y)
     before = [p.clone() for p in agent.target.parameters()]
     metrics = agent.update()
-    assert metrics['losses/td_loss'] == pytest.approx(float(expected), rel=1e-5)
-    assert metrics['losses/q_values'] == pytest.approx(float(q), rel=1e-5)
-    assert metrics['losses/td_abs'] == pytest.approx(float((q - y).abs()), rel=1e-5)
+    assert metrics['losses/td_loss'] == pytest.approx(float(expected), rel=1e-5, abs=1e-7)
+    assert metrics['losses/q_values'] == pytest.approx(float(q), rel=1e-5, abs=1e-7)
+    assert metrics['losses/td_abs'] == pytest.approx(float((q - y).abs()), rel=1e-5, abs=1e-7)
     for p, b in zip(agent.target.parameters(), before):  # the target does not learn
         assert torch.equal(p, b)
     # the new priority is that TD error

@@ -78,6 +78,9 @@ def test_four_processes_run_oracle_episodes_that_the_bag_rebuilds(
     time.sleep(3.0)
     used = sum(_cpu_seconds(p) - b for p, b in zip(pids, before))
     print(f'idle graph ({len(pids)} processes): {100 * used / 3.0:.2f} % of one core')
+    # Measured about 0.4 % of a core; a node that polled instead of blocking would use most of
+    # one. CPU time, not wall time: a loaded machine does not inflate it.
+    assert used / 3.0 < 0.25, f'the idle graph used {100 * used / 3.0:.1f} % of a core'
     status = launcher.stop()
     assert set(status.values()) == {0}, status
     for node in launcher.nodes.values():

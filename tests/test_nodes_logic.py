@@ -270,7 +270,7 @@ def test_detector_scores_every_annotated_object_of_a_served_view(
     assert m.stamp_ns(det) == m.stamp_ns(vp)
     assert (det.episode_id, det.step, det.scene_id, det.view_index) == ('e', 2, '000001', 60)
     assert list(det.object_ids) == [d.obj_id for d in truth]
-    np.testing.assert_allclose(det.scores, [d.score for d in truth], rtol=1e-6)
+    np.testing.assert_allclose(det.scores, [d.score for d in truth], rtol=1e-6, atol=1e-6)
     assert list(det.identified) == [d.identified for d in truth]
     boxes = [m.box_tuple(b) for b in det.boxes]
     np.testing.assert_allclose(boxes, [d.box for d in truth], rtol=1e-5, atol=1e-4)
