@@ -114,7 +114,8 @@ def _ddsperf_config() -> str:
 
 
 def ddsperf(size: int, seconds: int) -> float | None:
-    """Median round trip of ``ddsperf ping size <size>`` against ``ddsperf pong``, seconds.
+    """Median round trip of ``ddsperf ping size <size>`` against ``ddsperf pong``, seconds
+    (twice the figure ddsperf prints, which is half a round trip).
 
     :param size: payload bytes (both ways).
     :param seconds: how long to ping.
@@ -143,7 +144,8 @@ def ddsperf(size: int, seconds: int) -> float | None:
     finally:
         pong.terminate()
         pong.wait(timeout=10)
-    medians = [float(m) for m in re.findall(r' 50% ([0-9.]+)us', out.stdout)]
+    # ddsperf reports half the round trip: its pong handler records (t_now - t_sent) / 2
+    medians = [2 * float(m) for m in re.findall(r' 50% ([0-9.]+)us', out.stdout)]
     return float(np.median(medians)) * 1e-6 if medians else None
 
 
