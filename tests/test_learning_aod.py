@@ -5,6 +5,13 @@ One seen scene of the tiny synthetic set, 32 px observations, narrow streams, 30
 bf16 autocast. Measured when the test was written: the trained greedy
 policy succeeds from 92 % of the start views, the random policy from 59 %, the untrained
 network from far fewer; the margin asserted is set well inside that gap.
+
+Why random and not the best image-blind baseline: on the scenes a policy trains on, the
+open-loop baseline (one fitted action sequence per start view) is an oracle by construction,
+so no learner can beat it there; beating it on unseen scenes takes a policy that reads the
+image, which on the default set took 8,000 episodes with augmentation (about 30 min on one
+core, ``docs/results/shipped_v2``), far beyond a CI test. That claim is measured by the
+committed results, which always print the blind baselines beside the learner.
 """
 
 from __future__ import annotations
