@@ -64,12 +64,13 @@ def main(argv: list[str] | None = None) -> int:
     from cyclonedds.topic import Topic
     from cyclonedds.util import duration
 
-    from bilinear_aod.graph.dds import QosProfile, _env_discovery_range, discovery_config
+    from bilinear_aod.graph.dds import _env_discovery_range, dds_qos, discovery_config
+    from bilinear_aod.interfaces import QosProfile
 
     config = discovery_config(_env_discovery_range(), tag='bench_pingpong')
     domain = Domain(args.domain, config) if config else None
     participant = DomainParticipant(args.domain)
-    qos: Qos = QosProfile().dds_qos()
+    qos: Qos = dds_qos(QosProfile())
     ping_topic = Topic(participant, 'rt/bench/ping', Blob)
     pong_topic = Topic(participant, 'rt/bench/pong', Blob)
     mine, theirs = (ping_topic, pong_topic) if args.mode == 'ping' else (pong_topic, ping_topic)

@@ -13,12 +13,12 @@ from bilinear_aod.episodes import (
     Outcome,
     episode_stats,
     episode_transitions,
-    image_array,
     iter_episodes,
     iter_transitions,
 )
 from bilinear_aod.episodes.synthetic import fake_image, grid_move, write_synthetic_bag
 from bilinear_aod.interfaces import typestore
+from bilinear_aod.interfaces.messages import image_array
 
 OUTCOMES = ['success', 'failure', 'error', 'success', 'aborted', 'failure', 'success']
 STEPS = [3, 5, 4, 1, 4, 2, 0]

@@ -15,12 +15,18 @@ from bilinear_aod.episodes import (
     BagReader,
     BagWriteError,
     BagWriter,
-    QosProfile,
-    UnknownTopicError,
+    OfferedQos,
     read_metadata,
 )
 from bilinear_aod.episodes.synthetic import fake_image
-from bilinear_aod.interfaces import TOPICS, cdr_serialize, msgdef, rihs01, typestore
+from bilinear_aod.interfaces import (
+    TOPICS,
+    UnknownTopicError,
+    cdr_serialize,
+    msgdef,
+    rihs01,
+    typestore,
+)
 
 T = typestore().types
 
@@ -151,7 +157,7 @@ def test_metadata_yaml_is_version_9_and_counts_match(tmp_path: Path) -> None:
     assert qos['reliability'] == 'reliable' and qos['durability'] == 'volatile'
     assert qos['deadline'] == {'sec': 9223372036, 'nsec': 854775807}
     meta = read_metadata(bag)
-    assert meta.message_count == 15 and meta.topics[0].offered_qos_profiles == (QosProfile(),)
+    assert meta.message_count == 15 and meta.topics[0].offered_qos_profiles == (OfferedQos(),)
 
 
 def test_mcap_is_ros2_profile_with_msgdef_schemas_qos_and_summary(tmp_path: Path) -> None:

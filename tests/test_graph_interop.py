@@ -24,7 +24,7 @@ from bilinear_aod.envs.baselines import make_baseline
 from bilinear_aod.evaluate import evaluate
 from bilinear_aod.graph import dds
 from bilinear_aod.graph.launch import GraphLauncher
-from bilinear_aod.nodes import messages as m
+from bilinear_aod.interfaces import messages as m
 from bilinear_aod.scenes.dataset import Dataset
 
 pytestmark = [

@@ -22,8 +22,8 @@ from bilinear_aod.evaluate import evaluate
 from bilinear_aod.graph import dds
 from bilinear_aod.graph.launch import GraphLauncher
 from bilinear_aod.graph.runner import NodeRun, node_class, node_params
+from bilinear_aod.interfaces import messages as m
 from bilinear_aod.nodes import ViewpointServerParams
-from bilinear_aod.nodes import messages as m
 
 
 def private_domain() -> int:

@@ -7,8 +7,8 @@ import re
 
 import pytest
 
-from bilinear_aod.graph.types import wire_fields
 from bilinear_aod.interfaces import MSG_DIR, TOPICS, TopicSpec, msg_names
+from bilinear_aod.interfaces.codec import wire_fields
 
 DOCS = Path(__file__).resolve().parents[1] / 'msgs_docs'
 _ROW = re.compile(r'^\|\s*`([^`]+)`\s*\|\s*`([^`]+)`\s*\|(.*)\|\s*$')

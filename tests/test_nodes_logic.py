@@ -9,8 +9,9 @@ import pytest
 
 from bilinear_aod.detection import DetectorStub
 from bilinear_aod.episodes import BagReader, check_bag
-from bilinear_aod.graph.types import encode
 from bilinear_aod.interfaces import TOPICS, typestore
+from bilinear_aod.interfaces import messages as m
+from bilinear_aod.interfaces.codec import encode
 from bilinear_aod.nodes import (
     NODES,
     BagSceneSource,
@@ -30,7 +31,6 @@ from bilinear_aod.nodes import (
     param_specs,
     parse_assignments,
 )
-from bilinear_aod.nodes import messages as m
 from bilinear_aod.nodes.sources import write_scene_bag
 
 T = typestore().types

@@ -13,6 +13,7 @@ from bilinear_aod.envs.baselines import make_baseline
 from bilinear_aod.episodes import episode_stats, iter_episodes
 from bilinear_aod.evaluate import evaluate
 from bilinear_aod.graph.local import LocalGraph
+from bilinear_aod.interfaces import messages as m
 from bilinear_aod.nodes import (
     BopSceneSource,
     DetectorNode,
@@ -26,7 +27,6 @@ from bilinear_aod.nodes import (
     ViewpointServer,
     ViewpointServerParams,
 )
-from bilinear_aod.nodes import messages as m
 from bilinear_aod.scenes.dataset import Dataset
 
 

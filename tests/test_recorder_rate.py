@@ -20,8 +20,8 @@ import pytest
 from bilinear_aod.episodes import BagReader, check_bag
 from bilinear_aod.graph import dds
 from bilinear_aod.graph.launch import GraphLauncher
-from bilinear_aod.graph.types import encode
-from bilinear_aod.nodes import messages as m
+from bilinear_aod.interfaces import messages as m
+from bilinear_aod.interfaces.codec import encode
 
 RATE_HZ = 1000
 SECONDS = 3

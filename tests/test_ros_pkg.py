@@ -18,8 +18,8 @@ import pytest
 import yaml
 
 from bilinear_aod.graph.samples import example_image, example_message
-from bilinear_aod.graph.types import graph_typenames, messages_equal, wire_fields
 from bilinear_aod.interfaces import TOPICS
+from bilinear_aod.interfaces.codec import graph_typenames, messages_equal, wire_fields
 from bilinear_aod.nodes import NODES, build_params, node_key_regex, param_specs
 
 PKG = Path(__file__).resolve().parents[1] / 'ros2_ws' / 'src' / 'bilinear_aod_ros'

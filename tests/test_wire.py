@@ -28,8 +28,15 @@ import numpy as np
 import pytest
 
 from bilinear_aod.graph import dds, idl, samples, types
-from bilinear_aod.graph.errors import UnknownTopicError, WireError
-from bilinear_aod.interfaces import TOPICS, rihs01, typestore
+from bilinear_aod.interfaces import (
+    TOPICS,
+    QosProfile,
+    UnknownTopicError,
+    WireError,
+    codec,
+    rihs01,
+    typestore,
+)
 
 EXPECTED_TYPES = {
     'builtin_interfaces/msg/Time': 'builtin_interfaces::msg::dds_::Time_',
@@ -73,7 +80,7 @@ _TEXT = st.text(
 )
 
 
-def _scalar_strategy(field: types.WireField) -> st.SearchStrategy[Any]:
+def _scalar_strategy(field: codec.WireField) -> st.SearchStrategy[Any]:
     element = field.element
     if element == 'string':
         if field.string_bound:
@@ -92,7 +99,7 @@ def _scalar_strategy(field: types.WireField) -> st.SearchStrategy[Any]:
     return st.integers(0, 2 ** _UINT_BITS[element] - 1)
 
 
-def _field_strategy(field: types.WireField) -> st.SearchStrategy[Any]:
+def _field_strategy(field: codec.WireField) -> st.SearchStrategy[Any]:
     if field.nested:
         element = st.deferred(lambda: message_strategy(field.element))
     else:
@@ -114,23 +121,23 @@ def _field_strategy(field: types.WireField) -> st.SearchStrategy[Any]:
 def message_strategy(typename: str) -> st.SearchStrategy[Any]:
     """Messages of any typestore type with every member drawn by hypothesis."""
     cls = typestore().types[typename]
-    fields = {f.name: _field_strategy(f) for f in types.wire_fields(typename)}
+    fields = {f.name: _field_strategy(f) for f in codec.wire_fields(typename)}
     return st.fixed_dictionaries(fields).map(lambda values: cls(**values))
 
 
 def _all_types() -> list[str]:
-    return list(types.graph_typenames()) + list(EXTRA_TYPES)
+    return list(codec.graph_typenames()) + list(EXTRA_TYPES)
 
 
 # ---- types ----
 
 
 def test_every_type_reachable_from_topics_has_its_ros_dds_name() -> None:
-    assert set(types.graph_typenames()) == set(EXPECTED_TYPES)
+    assert set(codec.graph_typenames()) == set(EXPECTED_TYPES)
     for typename, dds_name in EXPECTED_TYPES.items():
-        assert types.dds_typename(typename) == dds_name
+        assert codec.dds_typename(typename) == dds_name
         assert types.idl_struct(typename).__idl_typename__ == dds_name
-    order = types.graph_typenames()
+    order = codec.graph_typenames()
     assert order.index('builtin_interfaces/msg/Time') < order.index('std_msgs/msg/Header')
     assert order.index('std_msgs/msg/Header') < order.index(IMAGE)
 
@@ -142,14 +149,14 @@ def test_idl_struct_is_final_keyless_xcdr1_without_constants(typename: str) -> N
     assert cls.__idl__.default_version == 1  # final, no optionals: XCDR1
     assert cls.__idl__.keyless
     members = list(cls.__annotations__)
-    assert members == [f.name for f in types.wire_fields(typename)]
-    assert not {name for name, _, _ in types.constants(typename)} & set(members)
+    assert members == [f.name for f in codec.wire_fields(typename)]
+    assert not {name for name, _, _ in codec.constants(typename)} & set(members)
 
 
 def test_ros_type_mapping_of_fixed_arrays_bounded_strings_and_nested_sequences() -> None:
-    gid = types.wire_fields('rmw_dds_common/msg/Gid')
+    gid = codec.wire_fields('rmw_dds_common/msg/Gid')
     assert [f.msg_type for f in gid] == ['char[16]']
-    node = types.wire_fields('rmw_dds_common/msg/NodeEntitiesInfo')
+    node = codec.wire_fields('rmw_dds_common/msg/NodeEntitiesInfo')
     assert [f.msg_type for f in node] == [
         'string<=256',
         'string<=256',
@@ -167,7 +174,7 @@ def test_wire_bytes_equal_rosbags_and_idlstruct_bytes(typename: str, data: st.Da
     msg = data.draw(message_strategy(typename))
     reference = _rosbags_bytes(msg, typename)
     assert reference[:4] == HEADER
-    assert types.encode(msg, typename) == _padded(reference)
+    assert codec.encode(msg, typename) == _padded(reference)
     assert types.to_idl(msg, typename).serialize() == reference
 
 
@@ -176,21 +183,21 @@ def test_wire_bytes_equal_rosbags_and_idlstruct_bytes(typename: str, data: st.Da
 @given(data=st.data())
 def test_wire_round_trips(typename: str, data: st.DataObject) -> None:
     msg = data.draw(message_strategy(typename))
-    payload = types.encode(msg, typename)
+    payload = codec.encode(msg, typename)
     assert len(payload) % 4 == 0
-    assert types.messages_equal(types.decode(payload, typename), msg, typename)
+    assert codec.messages_equal(codec.decode(payload, typename), msg, typename)
     generic = types.idl_struct(typename).deserialize(payload)
-    assert types.messages_equal(types.from_idl(generic, typename), msg, typename)
+    assert codec.messages_equal(types.from_idl(generic, typename), msg, typename)
 
 
 def test_image_data_travels_as_one_buffer() -> None:
     image = samples.example_image(640, 480, seed=3)
-    payload = types.encode(image, IMAGE)
+    payload = codec.encode(image, IMAGE)
     assert payload == _padded(_rosbags_bytes(image, IMAGE))
     # the data member is the length (uint32) followed by the pixel bytes, at the very end
     assert payload[-921600 - 4 : -921600] == (921600).to_bytes(4, 'little')
     assert payload[-921600:] == image.data.tobytes()
-    decoded = types.decode(payload, IMAGE)
+    decoded = codec.decode(payload, IMAGE)
     # a view of one buffer (rosbags copies the payload once), not built from a list of ints
     assert isinstance(decoded.data, np.ndarray) and decoded.data.dtype == np.uint8
     assert not decoded.data.flags.owndata
@@ -204,11 +211,11 @@ def test_generic_idlstruct_path_matches_on_a_small_image() -> None:
 
 def test_bad_payloads_and_messages_raise_wire_errors() -> None:
     with pytest.raises(WireError, match='NextView'):
-        types.decode(b'\x00\x01\x00\x00\x05', 'bilinear_aod_interfaces/msg/NextView')
+        codec.decode(b'\x00\x01\x00\x00\x05', 'bilinear_aod_interfaces/msg/NextView')
     with pytest.raises(WireError, match='header'):
-        types.decode(b'garbage!', 'bilinear_aod_interfaces/msg/NextView')
+        codec.decode(b'garbage!', 'bilinear_aod_interfaces/msg/NextView')
     with pytest.raises(WireError, match='ViewRequest'):
-        types.encode(object(), 'bilinear_aod_interfaces/msg/ViewRequest')
+        codec.encode(object(), 'bilinear_aod_interfaces/msg/ViewRequest')
 
 
 def test_type_hash_is_jazzys() -> None:
@@ -230,7 +237,7 @@ def test_idl_declares_every_type_after_its_dependencies_with_ros_names() -> None
         match = re.search(rf'struct {name}_ \{{(.*?)\}};', text, re.S)
         assert match, typename
         members = [line.split()[-1].rstrip(';') for line in match.group(1).strip().splitlines()]
-        assert members == [f.name for f in types.wire_fields(typename)]
+        assert members == [f.name for f in codec.wire_fields(typename)]
         positions[typename] = match.start()
         enclosing = text[: match.start()].rsplit(f'module {pkg} {{', 1)
         assert len(enclosing) == 2 and 'module msg {\n    module dds_ {' in enclosing[1]
@@ -291,7 +298,7 @@ def test_topic_names_resolve_in_the_namespace() -> None:
 
 def test_qos_profiles_reject_impossible_depths() -> None:
     with pytest.raises(ValueError, match='depth'):
-        dds.QosProfile(depth=0)
+        QosProfile(depth=0)
 
 
 # ---- the Bus ----
@@ -305,7 +312,7 @@ def bus() -> Iterator[dds.Bus]:
 
 def test_endpoints_carry_ros_names_qos_and_type_hash(bus: dds.Bus) -> None:
     bus.publisher('image')
-    bus.publisher('next_view', qos=dds.QosProfile(depth=3, transient_local=True))
+    bus.publisher('next_view', qos=QosProfile(depth=3, transient_local=True))
     reader = BuiltinDataReader(bus._participant, BuiltinTopicDcpsPublication)
     found: dict[str, Any] = {}
     deadline = time.monotonic() + 5
@@ -409,7 +416,7 @@ def test_same_process_buses_exchange_images(bus: dds.Bus) -> None:
         deadline = time.monotonic() + 10
         while not got and time.monotonic() < deadline:
             other.spin_once(1.0)
-        assert types.messages_equal(got[0], image, IMAGE)
+        assert codec.messages_equal(got[0], image, IMAGE)
     finally:
         other.close()
 
@@ -449,7 +456,7 @@ def test_another_process_receives_every_type_without_loss(bus: dds.Bus) -> None:
         for pub in pubs:
             for seed in range(N_PER_TOPIC):
                 msg = samples.example_message(pub.typename, seed)
-                payload = types.encode(msg, pub.typename)
+                payload = codec.encode(msg, pub.typename)
                 pub.publish(msg)
                 sent.setdefault(pub.topic, set()).add((len(payload), zlib.crc32(payload)))
             assert pub.flush(10)
@@ -489,4 +496,4 @@ def test_every_type_from_another_process_arrives_intact(bus: dds.Bus) -> None:
                 expected = samples.example_image(640, 480, seed)
             else:
                 expected = samples.example_message(spec.typename, seed)
-            assert types.messages_equal(msg, expected, spec.typename), (spec.name, seed)
+            assert codec.messages_equal(msg, expected, spec.typename), (spec.name, seed)

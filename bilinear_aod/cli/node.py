@@ -11,6 +11,7 @@ import logging
 import sys
 
 from bilinear_aod.cli._common import add_json_arg, emit_json
+from bilinear_aod.interfaces import NAMESPACE
 
 __all__ = ['main', 'register']
 
@@ -45,7 +46,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         '--params-file', default=None, help='ROS 2 parameter file (the config/*.yaml layout)'
     )
     p.add_argument('--domain', type=int, default=None, help='DDS domain (default ROS_DOMAIN_ID)')
-    p.add_argument('--namespace', default='/aod', help='topic namespace (default /aod)')
+    p.add_argument('--namespace', default=NAMESPACE, help=f'topic namespace (default {NAMESPACE})')
     p.add_argument('--name', default=None, help="node name (default: the ROS package's)")
     p.add_argument(
         '--list-params',

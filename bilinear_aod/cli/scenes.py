@@ -166,7 +166,7 @@ def _synth(args: argparse.Namespace) -> int:
 
 def _info(args: argparse.Namespace) -> int:
     from bilinear_aod.scenes.dataset import load_dataset
-    from bilinear_aod.scenes.stats import contact_sheet, dataset_stats
+    from bilinear_aod.task_stats import contact_sheet, dataset_stats
 
     root = args.data or default_data_dir()
     dataset = load_dataset(root)

@@ -21,9 +21,8 @@ from bilinear_aod.episodes.errors import (
     CorruptBagError,
     NotABagError,
     SchemaMismatchError,
-    UnknownTopicError,
 )
-from bilinear_aod.episodes.metadata import BagMetadata, QosProfile, TopicInfo, read_metadata
+from bilinear_aod.episodes.metadata import BagMetadata, OfferedQos, TopicInfo, read_metadata
 from bilinear_aod.episodes.reader import BagMessage, BagReader
 from bilinear_aod.episodes.transitions import (
     Episode,
@@ -35,7 +34,6 @@ from bilinear_aod.episodes.transitions import (
     default_observation,
     episode_stats,
     episode_transitions,
-    image_array,
     iter_episodes,
     iter_transitions,
 )
@@ -61,17 +59,15 @@ __all__ = [
     'Outcome',
     'PolicyStats',
     'Problem',
-    'QosProfile',
+    'OfferedQos',
     'SalvageResult',
     'SchemaMismatchError',
     'TopicInfo',
     'Transition',
-    'UnknownTopicError',
     'check_bag',
     'default_observation',
     'episode_stats',
     'episode_transitions',
-    'image_array',
     'iter_episodes',
     'iter_transitions',
     'read_metadata',

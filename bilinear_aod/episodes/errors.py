@@ -20,7 +20,6 @@ __all__ = [
     'CorruptBagError',
     'NotABagError',
     'SchemaMismatchError',
-    'UnknownTopicError',
 ]
 
 
@@ -62,17 +61,6 @@ class BagExistsError(BagError):
 
 class BagWriteError(BagError):
     """A message or topic the writer cannot write as given."""
-
-
-class UnknownTopicError(BagWriteError):
-    """A topic whose type the writer cannot tell: not in the graph and no type given."""
-
-    def __init__(self, topic: str) -> None:
-        self.topic = topic
-        super().__init__(
-            f'topic {topic!r} is not a topic of the graph (bilinear_aod.interfaces.TOPICS) '
-            'and its type is unknown: pass typename= or a typestore message object'
-        )
 
 
 class CorruptBagError(BagError):

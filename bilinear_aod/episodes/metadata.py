@@ -22,6 +22,7 @@ from typing import Any
 import yaml
 
 from bilinear_aod.episodes.errors import NotABagError
+from bilinear_aod.interfaces import QOS_DEPTH, QosProfile
 
 _Loader = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 
@@ -41,7 +42,7 @@ __all__ = [
     'METADATA_FILENAME',
     'BagMetadata',
     'FileInfo',
-    'QosProfile',
+    'OfferedQos',
     'TopicInfo',
     'default_ros_distro',
     'dump_qos_profiles',
@@ -90,16 +91,18 @@ def default_ros_distro() -> str:
 
 
 @dataclass(frozen=True)
-class QosProfile:
-    """One offered QoS profile, with rmw's policy names (``keep_last``, ``reliable``...).
+class OfferedQos:
+    """One offered QoS profile as a bag records it, with rmw's policy names (``keep_last``,
+    ``reliable``...).
 
-    The defaults are what the graph's publishers offer (DESIGN: RELIABLE, VOLATILE,
-    KEEP_LAST 10) with the unset durations Jazzy reports as infinite.
+    The defaults are what the graph's publishers offer
+    (:data:`~bilinear_aod.interfaces.DEFAULT_QOS`: RELIABLE, VOLATILE, KEEP_LAST 10) with the
+    unset durations Jazzy reports as infinite; :meth:`of` records any other profile.
     """
 
     history: str = 'keep_last'
     """``keep_last``, ``keep_all``, ``system_default`` or ``unknown``."""
-    depth: int = 10
+    depth: int = QOS_DEPTH
     """History depth (0 where the history is not ``keep_last``)."""
     reliability: str = 'reliable'
     """``reliable``, ``best_effort``, ``system_default``, ``best_available`` or ``unknown``."""
@@ -117,6 +120,19 @@ class QosProfile:
     """(sec, nsec)."""
     avoid_ros_namespace_conventions: bool = False
     """Whether the topic name bypasses the ``rt/`` prefix on the wire."""
+
+    @classmethod
+    def of(cls, profile: QosProfile) -> OfferedQos:
+        """The record of a profile of the graph.
+
+        :param profile: a reader's or writer's QoS.
+        :return: what rosbag2 writes for a publisher with that QoS.
+        """
+        return cls(
+            depth=profile.depth,
+            reliability='reliable' if profile.reliable else 'best_effort',
+            durability='transient_local' if profile.transient_local else 'volatile',
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """The version-9 mapping, in rosbag2's key order.
@@ -139,7 +155,7 @@ class QosProfile:
         }
 
     @classmethod
-    def from_dict(cls, node: Mapping[str, Any]) -> QosProfile:
+    def from_dict(cls, node: Mapping[str, Any]) -> OfferedQos:
         """Read one profile in either the version-9 (names) or the older (integers) form.
 
         :param node: the parsed YAML mapping.
@@ -170,7 +186,7 @@ class QosProfile:
         )
 
 
-def parse_qos_profiles(node: Any) -> tuple[QosProfile, ...]:
+def parse_qos_profiles(node: Any) -> tuple[OfferedQos, ...]:
     """Parse ``offered_qos_profiles`` as any rosbag2 version stores it.
 
     :param node: a YAML text (channel metadata, metadata before version 9), a parsed sequence
@@ -184,11 +200,11 @@ def parse_qos_profiles(node: Any) -> tuple[QosProfile, ...]:
         return _parse_qos_text(node)
     if not isinstance(node, list) or not all(isinstance(n, dict) for n in node):
         raise ValueError(f'offered_qos_profiles is not a sequence of QoS mappings: {node!r}')
-    return tuple(QosProfile.from_dict(n) for n in node)
+    return tuple(OfferedQos.from_dict(n) for n in node)
 
 
 @cache
-def _parse_qos_text(text: str) -> tuple[QosProfile, ...]:
+def _parse_qos_text(text: str) -> tuple[OfferedQos, ...]:
     node = yaml.load(text, Loader=_Loader)
     return () if node is None else parse_qos_profiles(node)
 
@@ -263,7 +279,7 @@ def _dump(node: Any, indent: int = 0) -> str:
     return '\n'.join(lines)
 
 
-def dump_qos_profiles(profiles: Iterable[QosProfile]) -> str:
+def dump_qos_profiles(profiles: Iterable[OfferedQos]) -> str:
     """The channel-metadata text of ``offered_qos_profiles`` (version 9, yaml-cpp layout).
 
     :param profiles: the offered profiles.
@@ -285,7 +301,7 @@ class TopicInfo:
     """Messages recorded on it."""
     serialization_format: str = 'cdr'
     """``cdr`` for every ROS 2 RMW."""
-    offered_qos_profiles: tuple[QosProfile, ...] = ()
+    offered_qos_profiles: tuple[OfferedQos, ...] = ()
     """The publishers' offered QoS."""
     type_description_hash: str = ''
     """``RIHS01_<64 hex>``; empty in bags older than version 7."""

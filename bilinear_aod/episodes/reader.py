@@ -34,7 +34,7 @@ from bilinear_aod.episodes.errors import (
     NotABagError,
     SchemaMismatchError,
 )
-from bilinear_aod.episodes.metadata import BagMetadata, QosProfile, TopicInfo, parse_qos_profiles
+from bilinear_aod.episodes.metadata import BagMetadata, OfferedQos, TopicInfo, parse_qos_profiles
 from bilinear_aod.episodes.schema import (
     foreign_typestore,
     is_ours,
@@ -235,7 +235,7 @@ class BagReader:
                 schema = f.schemas.get(channel.schema_id)
                 typename = schema.name if schema is not None else ''
                 try:
-                    qos: tuple[QosProfile, ...] = parse_qos_profiles(
+                    qos: tuple[OfferedQos, ...] = parse_qos_profiles(
                         channel.metadata.get('offered_qos_profiles')
                     )
                 except Exception:  # malformed QoS text is reported by `bag check`

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from bilinear_aod.episodes.writer import BagWriter
-from bilinear_aod.interfaces import typestore
+from bilinear_aod.interfaces import NAMESPACE, typestore
 
 __all__ = ['SyntheticEpisode', 'grid_move', 'synthetic_episode', 'write_synthetic_bag']
 
@@ -150,7 +150,7 @@ def synthetic_episode(
         row, col = divmod(view, COLS)
         image = fake_image(view, step, number, image_size)
         emit(
-            '/aod/image',
+            f'{NAMESPACE}/image',
             T['sensor_msgs/msg/Image'](
                 header=_header(stamp, 'camera'),
                 height=image_size[0],
@@ -162,7 +162,7 @@ def synthetic_episode(
             ),
         )
         emit(
-            '/aod/viewpoint',
+            f'{NAMESPACE}/viewpoint',
             T[_TYPES + 'Viewpoint'](
                 header=_header(stamp, 'camera'),
                 episode_id=ep.episode_id,
@@ -179,7 +179,7 @@ def synthetic_episode(
         )
         score = 0.95 if final_hit else 0.3
         emit(
-            '/aod/detection',
+            f'{NAMESPACE}/detection',
             T[_TYPES + 'Detection'](
                 header=_header(stamp, 'camera'),
                 episode_id=ep.episode_id,
@@ -196,14 +196,14 @@ def synthetic_episode(
 
     view = rng.randrange(ROWS * COLS)
     ep.view_indices.append(view)
-    emit('/aod/episode', event(0, 0, view))
+    emit(f'{NAMESPACE}/episode', event(0, 0, view))
     n = steps if outcome in ('success', 'failure') else steps // 2
     serve(0, view, outcome == 'success' and n == 0)
     for k in range(1, n + 1):
         direction = rng.randrange(4)
         nxt = grid_move(view, direction)
         emit(
-            '/aod/next_view',
+            f'{NAMESPACE}/next_view',
             T[_TYPES + 'NextView'](
                 header=_header(t),
                 episode_id=ep.episode_id,
@@ -222,7 +222,7 @@ def synthetic_episode(
         serve(k, nxt, hit)
         reward = (1.0 if hit else -1.0) if last else 0.0
         emit(
-            '/aod/episode',
+            f'{NAMESPACE}/episode',
             event(
                 1,
                 k,
@@ -238,12 +238,12 @@ def synthetic_episode(
         view = nxt
     if outcome in ('success', 'failure'):
         emit(
-            '/aod/episode',
+            f'{NAMESPACE}/episode',
             event(2, n, view, success=outcome == 'success', path_length=n, message=''),
         )
     else:
         kind = 3 if outcome == 'error' else 4
-        emit('/aod/episode', event(kind, n, view, message=f'synthetic {outcome}'))
+        emit(f'{NAMESPACE}/episode', event(kind, n, view, message=f'synthetic {outcome}'))
     return ep
 
 

@@ -31,6 +31,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from bilinear_aod.episodes.reader import BagMessage, BagReader
+from bilinear_aod.interfaces import NAMESPACE
+from bilinear_aod.interfaces.messages import ABORTED, END, ERROR, START, STEP, image_array
 
 __all__ = [
     'DEFAULT_REORDER_WINDOW_NS',
@@ -43,7 +45,6 @@ __all__ = [
     'default_observation',
     'episode_stats',
     'episode_transitions',
-    'image_array',
     'iter_episodes',
     'iter_transitions',
 ]
@@ -53,9 +54,6 @@ DEFAULT_REORDER_WINDOW_NS = 2_000_000_000
 
 DEFAULT_STALE_NS = 120_000_000_000
 """An episode with no message for this long (log time) is closed as incomplete."""
-
-_EVENT = 'bilinear_aod_interfaces/msg/EpisodeEvent'
-_START, _STEP, _END, _ERROR, _ABORTED = 0, 1, 2, 3, 4
 
 
 class Outcome(enum.StrEnum):
@@ -152,40 +150,6 @@ class Transition(NamedTuple):
     """k: the transition from view k to view k+1."""
 
 
-def image_array(msg: Any) -> np.ndarray:
-    """An ``sensor_msgs/msg/Image`` as an H x W x 3 uint8 RGB array, without per-byte lists.
-
-    :param msg: the decoded Image (``data`` is a numpy view of the CDR buffer).
-    :return: the image; a view where the layout allows, a copy for ``bgr8``/``rgba8``/
-        ``mono8``.
-    :raises ValueError: for an encoding other than ``rgb8``, ``bgr8``, ``rgba8``, ``bgra8`` or
-        ``mono8``, or data too short for its size.
-    """
-    channels = {'rgb8': 3, 'bgr8': 3, 'rgba8': 4, 'bgra8': 4, 'mono8': 1}.get(msg.encoding)
-    if channels is None:
-        raise ValueError(f'image encoding {msg.encoding!r} is not supported (use rgb8)')
-    height, width, step = int(msg.height), int(msg.width), int(msg.step)
-    data = (
-        np.frombuffer(msg.data, dtype=np.uint8)
-        if not isinstance(msg.data, np.ndarray)
-        else msg.data
-    )
-    if step < width * channels or data.size < height * step:
-        raise ValueError(
-            f'image data of {data.size} bytes is too short for {height} x {width} '
-            f'{msg.encoding} with step {step}'
-        )
-    rows = data[: height * step].reshape(height, step)[:, : width * channels]
-    image = rows.reshape(height, width, channels)
-    if msg.encoding in ('bgr8', 'bgra8'):
-        image = image[:, :, 2::-1]
-    elif channels == 4:
-        image = image[:, :, :3]
-    elif channels == 1:
-        image = np.repeat(image, 3, axis=2)
-    return np.ascontiguousarray(image)
-
-
 def default_observation(image: np.ndarray, detection: Any, episode: Episode) -> np.ndarray:
     """The default state: the image resized to 64 x 64 (``cv2.INTER_AREA``), channel first.
 
@@ -225,7 +189,7 @@ class _Builder:
     def complete(self, need_images: bool, events_only: bool) -> bool:
         if self.terminal is None:
             return False
-        if self.terminal.event != _END or events_only:
+        if self.terminal.event != END or events_only:
             return True
         n = int(self.terminal.path_length)
         if self.start is None or any(k not in self.steps for k in range(1, n + 1)):
@@ -259,7 +223,7 @@ class EpisodeAssembler:
     def __init__(
         self,
         *,
-        namespace: str = '/aod',
+        namespace: str = NAMESPACE,
         images: bool = True,
         events_only: bool = False,
         reorder_window_ns: int = DEFAULT_REORDER_WINDOW_NS,
@@ -340,16 +304,16 @@ class EpisodeAssembler:
         if b is None:
             return
         event = int(msg.event)
-        if event == _START:
+        if event == START:
             if b.start is not None:
                 b.problems.append('two START events')
             b.start = msg
-        elif event == _STEP:
+        elif event == STEP:
             step = int(msg.step)
             if step in b.steps:
                 b.problems.append(f'two STEP events for step {step}')
             b.steps.setdefault(step, msg)
-        elif event in (_END, _ERROR, _ABORTED):
+        elif event in (END, ERROR, ABORTED):
             if b.terminal is not None:
                 b.problems.append('two terminal events')
             else:
@@ -468,12 +432,12 @@ class EpisodeAssembler:
             ep.end_time_ns = b.terminal_ns
             ep.message = term.message
             event = int(term.event)
-            if event == _END:
+            if event == END:
                 ep.success = bool(term.success)
                 ep.outcome = Outcome.SUCCESS if ep.success else Outcome.FAILURE
                 n = int(term.path_length)
             else:
-                ep.outcome = Outcome.ERROR if event == _ERROR else Outcome.ABORTED
+                ep.outcome = Outcome.ERROR if event == ERROR else Outcome.ABORTED
                 n = max([0, *b.steps])
             ep.path_length = n
         if self._events_only:
@@ -525,7 +489,7 @@ class EpisodeAssembler:
                         f'{after.view_index} was served'
                     )
             if step is None:
-                if term is None or int(term.event) == _END or k < n:
+                if term is None or int(term.event) == END or k < n:
                     ep.problems.append(f'no STEP event for step {k}')
                 if nv is not None:
                     ep.actions.append(int(nv.action_id))
@@ -589,7 +553,7 @@ def iter_episodes(
     *,
     images: bool = True,
     events_only: bool = False,
-    namespace: str = '/aod',
+    namespace: str = NAMESPACE,
     reorder_window_ns: int = DEFAULT_REORDER_WINDOW_NS,
 ) -> Iterator[Episode]:
     """Episodes of a bag, each yielded as soon as it is complete (memory: the open ones).
@@ -625,7 +589,7 @@ def iter_transitions(
     *,
     failure_terminates: bool = True,
     policies: Iterable[str] | None = None,
-    namespace: str = '/aod',
+    namespace: str = NAMESPACE,
 ) -> Iterator[Transition]:
     """Transitions of every trainable episode of a bag, streamed episode by episode.
 

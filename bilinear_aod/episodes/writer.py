@@ -21,16 +21,24 @@ from typing import IO, Any
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
 from bilinear_aod import __version__
-from bilinear_aod.episodes.errors import BagExistsError, BagWriteError, UnknownTopicError
+from bilinear_aod.episodes.errors import BagExistsError, BagWriteError
 from bilinear_aod.episodes.metadata import (
     BagMetadata,
     FileInfo,
-    QosProfile,
+    OfferedQos,
     TopicInfo,
     default_ros_distro,
     dump_qos_profiles,
 )
-from bilinear_aod.interfaces import TOPICS, cdr_serialize, msgdef, rihs01, typestore
+from bilinear_aod.interfaces import (
+    DEFAULT_QOS,
+    TOPICS,
+    UnknownTopicError,
+    cdr_serialize,
+    msgdef,
+    rihs01,
+    typestore,
+)
 
 __all__ = ['DEFAULT_CHUNK_SIZE', 'DEFAULT_MAX_CHUNK_DURATION_NS', 'LIBRARY', 'BagWriter']
 
@@ -90,14 +98,14 @@ class _Topic:
     count: int = 0
 
 
-def default_qos(topic: str) -> tuple[QosProfile, ...]:
+def default_qos(topic: str) -> tuple[OfferedQos, ...]:
     """The QoS a graph topic's publishers offer (RELIABLE, VOLATILE, KEEP_LAST 10).
 
     :param topic: absolute topic name.
     :return: one profile per publisher kind.
     """
     del topic  # every topic of the graph uses the same profile (DESIGN section 3)
-    return (QosProfile(),)
+    return (OfferedQos.of(DEFAULT_QOS),)
 
 
 class BagWriter:
@@ -108,7 +116,7 @@ class BagWriter:
     that what was written stays readable)::
 
         with BagWriter('bags/run1') as bag:
-            bag.write('/aod/episode', event, log_time_ns)
+            bag.write(f'{NAMESPACE}/episode', event, log_time_ns)
 
     :param path: the bag folder to create; must not exist.
     :param chunk_size: uncompressed chunk size in bytes after which a chunk is closed.
@@ -131,7 +139,7 @@ class BagWriter:
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         max_chunk_duration_ns: int | None = DEFAULT_MAX_CHUNK_DURATION_NS,
         compression: str = 'zstd',
-        qos: Mapping[str, Sequence[QosProfile]] | None = None,
+        qos: Mapping[str, Sequence[OfferedQos]] | None = None,
         custom_data: Mapping[str, str] | None = None,
         ros_distro: str | None = None,
         fsync: bool = False,
@@ -218,7 +226,7 @@ class BagWriter:
         topic: str,
         typename: str | None = None,
         *,
-        qos: Sequence[QosProfile] | None = None,
+        qos: Sequence[OfferedQos] | None = None,
         schema_text: str | None = None,
         schema_encoding: str = 'ros2msg',
         type_hash: str | None = None,
@@ -245,7 +253,7 @@ class BagWriter:
         if typename is None:
             typename = _graph_type(topic)
             if typename is None:
-                raise UnknownTopicError(topic)
+                raise UnknownTopicError(topic, [t.name for t in TOPICS])
         known = self._topics.get(topic)
         if known is not None:
             if known.typename != typename:

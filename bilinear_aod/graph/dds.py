@@ -5,15 +5,16 @@ Jazzy on the wire, as rmw_cyclonedds_cpp does:
 
 - domain ``ROS_DOMAIN_ID`` (0 when unset) unless given; topic ``/aod/image`` is DDS topic
   ``rt/aod/image`` of type ``sensor_msgs::msg::dds_::Image_`` (XCDR1, final);
-- QoS RELIABLE, VOLATILE, KEEP_LAST 10 unless a topic is given another :class:`QosProfile`;
-  every reader and writer carries USER_DATA ``typehash=RIHS01_<hex>;``;
+- QoS RELIABLE, VOLATILE, KEEP_LAST 10 unless a topic is given another
+  :class:`~bilinear_aod.interfaces.QosProfile` (:func:`dds_qos`); every reader and writer
+  carries USER_DATA ``typehash=RIHS01_<hex>;``;
 - ``ROS_AUTOMATIC_DISCOVERY_RANGE`` (``SUBNET``, ``LOCALHOST``, ``OFF``, ``SYSTEM_DEFAULT``)
   and ``ROS_STATIC_PEERS`` shape discovery as in Jazzy; ``CYCLONEDDS_URI`` still applies on top;
 - the participant announces its node on ``ros_discovery_info`` so that ``ros2 node list``
   shows it.
 
 Messages are the typestore's (rosbags) objects. The payload is made by
-:func:`bilinear_aod.graph.types.encode` (rosbags' CDR: arrays as one buffer) and handed to
+:func:`bilinear_aod.interfaces.codec.encode` (rosbags' CDR: arrays as one buffer) and handed to
 Cyclone as it is: cyclonedds-python's ``DataWriter.write`` is ``ddspy_write(writer, payload)``
 after a per-member Python serialiser and ``DataReader.take`` is ``ddspy_take`` followed by a
 per-member deserialiser; the Bus calls the same two C functions around the faster codec. The
@@ -54,9 +55,19 @@ from cyclonedds.topic import Topic
 from cyclonedds.util import duration
 import numpy as np
 
-from bilinear_aod.graph.errors import BusClosedError, GraphError, UnknownTopicError, WireError
-from bilinear_aod.graph.types import decode, encode, idl_struct
-from bilinear_aod.interfaces import TOPICS, rihs01, typestore
+from bilinear_aod.graph.errors import BusClosedError, GraphError
+from bilinear_aod.graph.types import idl_struct
+from bilinear_aod.interfaces import (
+    DEFAULT_QOS,
+    NAMESPACE,
+    TOPICS,
+    QosProfile,
+    UnknownTopicError,
+    WireError,
+    rihs01,
+    typestore,
+)
+from bilinear_aod.interfaces.codec import decode, encode
 
 try:  # the two C calls behind DataWriter.write / DataReader.take (see the module docstring)
     from cyclonedds._clayer import ddspy_take, ddspy_write
@@ -67,23 +78,17 @@ except ImportError as _exc:  # pragma: no cover - only with an incompatible cycl
     ) from _exc
 
 __all__ = [
-    'DEFAULT_NAMESPACE',
-    'DEFAULT_QOS',
     'DISCOVERY_INFO_TOPIC',
-    'SENSOR_DATA_QOS',
     'Bus',
     'DiscoveryRange',
     'Publisher',
-    'QosProfile',
     'Subscription',
+    'dds_qos',
     'discovery_config',
     'resolve_topic',
 ]
 
 _log = logging.getLogger(__name__)
-
-DEFAULT_NAMESPACE = '/aod'
-"""Namespace the graph's relative topic names resolve in."""
 
 DISCOVERY_INFO_TOPIC = 'ros_discovery_info'
 """DDS topic on which ROS 2 participants announce their nodes (no ``rt/`` prefix)."""
@@ -93,53 +98,32 @@ _ANY_STATE = SampleState.Any | ViewState.Any | InstanceState.Any
 _TAKE_BATCH = 64
 
 
-@dataclass(frozen=True)
-class QosProfile:
-    """The QoS of one reader or writer, in the terms of an rclpy ``QoSProfile``."""
+def dds_qos(profile: QosProfile, user_data: bytes = b'') -> Qos:
+    """The Cyclone QoS rmw_cyclonedds_cpp would use for a profile.
 
-    reliable: bool = True
-    """RELIABLE (the rclpy default) or BEST_EFFORT. A best-effort writer never matches a
-    reliable reader."""
-    depth: int = 10
-    """KEEP_LAST depth (rclpy's ``qos_profile`` integer)."""
-    transient_local: bool = False
-    """TRANSIENT_LOCAL durability (late joiners get the last ``depth`` samples) or VOLATILE."""
-
-    def __post_init__(self) -> None:
-        if self.depth < 1:
-            raise ValueError(f'QoS depth must be at least 1, not {self.depth}')
-
-    def dds_qos(self, user_data: bytes = b'') -> Qos:
-        """The Cyclone QoS rmw_cyclonedds_cpp would use for this profile.
-
-        :param user_data: the USER_DATA value (``typehash=...;``).
-        :return: a reader/writer :class:`~cyclonedds.core.Qos`.
-        """
-        policies: list[Any] = [
-            Policy.History.KeepLast(self.depth),
-            Policy.Reliability.Reliable(duration(infinite=True))
-            if self.reliable
-            else Policy.Reliability.BestEffort,
-            Policy.WriterDataLifecycle(autodispose=False),
-            Policy.Liveliness.Automatic(duration(infinite=True)),
+    :param profile: the reader's or writer's profile.
+    :param user_data: the USER_DATA value (``typehash=...;``).
+    :return: a reader/writer :class:`~cyclonedds.core.Qos`.
+    """
+    policies: list[Any] = [
+        Policy.History.KeepLast(profile.depth),
+        Policy.Reliability.Reliable(duration(infinite=True))
+        if profile.reliable
+        else Policy.Reliability.BestEffort,
+        Policy.WriterDataLifecycle(autodispose=False),
+        Policy.Liveliness.Automatic(duration(infinite=True)),
+    ]
+    if profile.transient_local:
+        policies += [
+            Policy.Durability.TransientLocal,
+            Policy.DurabilityService(0, Policy.History.KeepLast(profile.depth), -1, -1, -1),
         ]
-        if self.transient_local:
-            policies += [
-                Policy.Durability.TransientLocal,
-                Policy.DurabilityService(0, Policy.History.KeepLast(self.depth), -1, -1, -1),
-            ]
-        else:
-            policies.append(Policy.Durability.Volatile)
-        if user_data:
-            policies.append(Policy.Userdata(user_data))
-        return Qos(*policies)
+    else:
+        policies.append(Policy.Durability.Volatile)
+    if user_data:
+        policies.append(Policy.Userdata(user_data))
+    return Qos(*policies)
 
-
-DEFAULT_QOS = QosProfile()
-"""RELIABLE, VOLATILE, KEEP_LAST 10: rclpy's default, and it matches sensor-data readers too."""
-
-SENSOR_DATA_QOS = QosProfile(reliable=False, depth=5)
-"""rclpy's ``qos_profile_sensor_data``: BEST_EFFORT, KEEP_LAST 5."""
 
 _DISCOVERY_INFO_QOS = QosProfile(reliable=True, depth=1, transient_local=True)
 
@@ -251,7 +235,7 @@ def _delete(entity: Any) -> None:
     entity.__del__()
 
 
-def resolve_topic(name: str, namespace: str = DEFAULT_NAMESPACE) -> str:
+def resolve_topic(name: str, namespace: str = NAMESPACE) -> str:
     """The absolute ROS name of a topic.
 
     :param name: a relative name (``image``) or an absolute one (``/other/image``).
@@ -506,7 +490,7 @@ class Bus:
         self,
         node_name: str = 'aod_graph',
         *,
-        namespace: str = DEFAULT_NAMESPACE,
+        namespace: str = NAMESPACE,
         domain_id: int | None = None,
         discovery_range: DiscoveryRange | str | None = None,
         static_peers: Iterable[str] | None = None,
@@ -561,7 +545,7 @@ class Bus:
                 self._info_writer = DataWriter(
                     self._participant,
                     self._topic(DISCOVERY_INFO_TOPIC, _DISCOVERY_INFO_TYPE),
-                    _DISCOVERY_INFO_QOS.dds_qos(_user_data(_DISCOVERY_INFO_TYPE)),
+                    dds_qos(_DISCOVERY_INFO_QOS, _user_data(_DISCOVERY_INFO_TYPE)),
                 )
                 self._announce()
         except BaseException:
@@ -637,7 +621,7 @@ class Bus:
             writer = DataWriter(
                 self._live(f'publish {ros_name}'),
                 self._topic('rt' + ros_name, typename),
-                profile.dds_qos(_user_data(typename)),
+                dds_qos(profile, _user_data(typename)),
             )
             pub = Publisher(self, ros_name, typename, writer)
             self._node.writers.append(pub)
@@ -670,7 +654,7 @@ class Bus:
             reader = DataReader(
                 self._live(f'subscribe {ros_name}'),
                 self._topic('rt' + ros_name, typename),
-                profile.dds_qos(_user_data(typename)),
+                dds_qos(profile, _user_data(typename)),
             )
             sub = Subscription(self, ros_name, typename, reader, callback, raw)
             self._waitset.attach(sub.condition)

@@ -17,7 +17,7 @@ from pathlib import Path
 import sys
 from typing import Any
 
-from bilinear_aod.graph.types import (
+from bilinear_aod.interfaces.codec import (
     ROS_TO_IDL,
     WireField,
     constants,

@@ -27,6 +27,7 @@ from typing import IO, Any
 import yaml
 
 from bilinear_aod.graph.runner import node_class
+from bilinear_aod.interfaces import NAMESPACE
 
 __all__ = ['GraphLauncher', 'NodeProcess', 'free_domain', 'process_children']
 
@@ -89,7 +90,7 @@ class GraphLauncher:
         domain_id: int,
         log_dir: str | os.PathLike[str],
         *,
-        namespace: str = '/aod',
+        namespace: str = NAMESPACE,
         env: Mapping[str, str] | None = None,
     ) -> None:
         self.domain_id = domain_id

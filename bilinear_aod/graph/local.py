@@ -14,8 +14,8 @@ import logging
 import time
 from typing import Any
 
-from bilinear_aod.graph.types import decode, encode
 from bilinear_aod.interfaces import topic as topic_spec
+from bilinear_aod.interfaces.codec import decode, encode
 from bilinear_aod.nodes.base import NodeLogic, Ports
 
 __all__ = ['LocalGraph']

@@ -20,8 +20,8 @@ import zlib
 
 from bilinear_aod.graph.dds import Bus, DiscoveryRange
 from bilinear_aod.graph.samples import example_image, example_message, summary
-from bilinear_aod.graph.types import decode
-from bilinear_aod.interfaces import TOPICS, topic
+from bilinear_aod.interfaces import NAMESPACE, TOPICS, topic
+from bilinear_aod.interfaces.codec import decode
 
 __all__ = ['main']
 
@@ -37,7 +37,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument('--domain', type=int, default=None, help='DDS domain (ROS_DOMAIN_ID)')
-    common.add_argument('--namespace', default='/aod', help='topic namespace (default /aod)')
+    common.add_argument(
+        '--namespace', default=NAMESPACE, help=f'topic namespace (default {NAMESPACE})'
+    )
     common.add_argument(
         '--discovery',
         choices=[r.value for r in DiscoveryRange],

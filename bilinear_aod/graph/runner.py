@@ -21,7 +21,8 @@ import threading
 import time
 from typing import Any
 
-from bilinear_aod.graph.dds import DEFAULT_NAMESPACE, Bus, Publisher, Subscription
+from bilinear_aod.graph.dds import Bus, Publisher, Subscription
+from bilinear_aod.interfaces import NAMESPACE
 from bilinear_aod.nodes import NODES, NodeLogic, Ports
 from bilinear_aod.nodes.params import build_params, load_params_file, parse_assignments
 
@@ -53,7 +54,7 @@ def node_params(
     assignments: Iterable[str] = (),
     values: Mapping[str, Any] | None = None,
     node_name: str | None = None,
-    namespace: str = DEFAULT_NAMESPACE,
+    namespace: str = NAMESPACE,
 ) -> Any:
     """A node's parameter dataclass from a parameter file, ``key=value`` items and values.
 
@@ -177,7 +178,7 @@ def run_node(
     params: Any,
     *,
     node_name: str | None = None,
-    namespace: str = DEFAULT_NAMESPACE,
+    namespace: str = NAMESPACE,
     domain_id: int | None = None,
     handle_signals: bool = True,
 ) -> int:

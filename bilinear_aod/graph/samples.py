@@ -14,8 +14,8 @@ import zlib
 
 import numpy as np
 
-from bilinear_aod.graph.types import WireField, wire_fields
 from bilinear_aod.interfaces import typestore
+from bilinear_aod.interfaces.codec import WireField, wire_fields
 
 __all__ = ['example_image', 'example_message', 'summary']
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from bilinear_aod.detection import DetectorConfig, DetectorStub
-from bilinear_aod.nodes import messages
+from bilinear_aod.interfaces import messages
 from bilinear_aod.nodes.base import NodeLogic, Ports
 from bilinear_aod.nodes.sources import BopSceneSource, UnknownViewError, check_source, open_dataset
 from bilinear_aod.paths import default_data_dir

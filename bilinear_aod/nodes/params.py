@@ -31,6 +31,7 @@ from typing import Any, TypeVar
 
 import yaml
 
+from bilinear_aod.interfaces import NAMESPACE
 from bilinear_aod.nodes.errors import ParamError
 
 __all__ = [
@@ -246,7 +247,7 @@ def _flatten(params: Mapping[Any, Any], prefix: str = '') -> Iterator[tuple[str,
             yield full, value
 
 
-def load_params_file(path: str | Path, node: str, namespace: str = '/aod') -> dict[str, Any]:
+def load_params_file(path: str | Path, node: str, namespace: str = NAMESPACE) -> dict[str, Any]:
     """The parameters of one node from a ROS 2 parameter file, by rclcpp's matching rules.
 
     A section applies when its key, read as :func:`node_key_regex` says, matches the node's

@@ -47,7 +47,7 @@ import numpy as np
 from bilinear_aod.envs.baselines import RandomPolicy
 from bilinear_aod.envs.observation import make_observation
 from bilinear_aod.evaluate import episode_seed
-from bilinear_aod.nodes import messages
+from bilinear_aod.interfaces import messages
 from bilinear_aod.nodes.base import NodeLogic, Ports
 from bilinear_aod.nodes.errors import MissingCheckpointError, SessionLockedError
 from bilinear_aod.nodes.sources import check_source, open_dataset

@@ -23,14 +23,12 @@ from bilinear_aod.episodes.writer import (
     DEFAULT_MAX_CHUNK_DURATION_NS,
     BagWriter,
 )
-from bilinear_aod.graph.types import decode
-from bilinear_aod.interfaces import TOPICS
-from bilinear_aod.nodes import messages
+from bilinear_aod.interfaces import NAMESPACE, TOPICS, messages
+from bilinear_aod.interfaces.codec import decode
 from bilinear_aod.nodes.base import NodeLogic, Ports
 
 __all__ = ['EpisodeRecorder', 'RecorderParams', 'default_bag_path']
 
-_EVENT = 'bilinear_aod_interfaces/msg/EpisodeEvent'
 _TERMINAL = (messages.END, messages.ERROR, messages.ABORTED)
 
 
@@ -80,7 +78,9 @@ class RecorderParams:
         """The relative topic names to record."""
         if not self.topics:
             return [t.name for t in TOPICS]
-        return [t.strip().removeprefix('/aod/') for t in self.topics.split(',') if t.strip()]
+        return [
+            t.strip().removeprefix(NAMESPACE + '/') for t in self.topics.split(',') if t.strip()
+        ]
 
 
 class EpisodeRecorder(NodeLogic):
@@ -97,7 +97,7 @@ class EpisodeRecorder(NodeLogic):
     RAW = True
     tick_period_s = 1.0
 
-    def __init__(self, params: RecorderParams, ports: Ports, namespace: str = '/aod') -> None:
+    def __init__(self, params: RecorderParams, ports: Ports, namespace: str = NAMESPACE) -> None:
         super().__init__(params, ports)
         self.path = Path(params.output) if params.output else default_bag_path()
         self.namespace = namespace.rstrip('/') or ''
@@ -143,11 +143,11 @@ class EpisodeRecorder(NodeLogic):
             return
         self.bag.write(topic, bytes(payload), self.ports.now_ns())
 
-    def on_episode(self, payload: bytes, topic: str = '/aod/episode') -> None:
+    def on_episode(self, payload: bytes, topic: str = NAMESPACE + '/episode') -> None:
         """Record an episode event; flush the bag after a terminal one."""
         self.write(topic, payload)
         try:
-            event = decode(payload, _EVENT)
+            event = decode(payload, messages.EPISODE_EVENT)
         except Exception as exc:  # noqa: BLE001 - recorded as it came; only bookkeeping lost
             self.log.warning(f'recorded an undecodable episode event: {exc}')
             return

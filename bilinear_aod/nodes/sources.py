@@ -29,6 +29,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from bilinear_aod.interfaces import NAMESPACE
 from bilinear_aod.nodes.errors import NodeError
 from bilinear_aod.scenes.bop import Annotation, CameraPose, Scene, View
 from bilinear_aod.scenes.dataset import Dataset
@@ -371,7 +372,9 @@ class SceneBagDataset(Dataset):
     :raises SceneBagError: for a bag without ground truth, or an incomplete grid.
     """
 
-    def __init__(self, path: str | Path, *, images: bool = True, namespace: str = '/aod') -> None:
+    def __init__(
+        self, path: str | Path, *, images: bool = True, namespace: str = NAMESPACE
+    ) -> None:
         self.root = Path(path)
         self.split_dir = self.root
         self._load_kwargs: dict[str, Any] = {}
@@ -491,7 +494,7 @@ def _read_scene_bag(
 ) -> tuple[dict[tuple[str, int], dict[str, Any]], dict[tuple[str, int], np.ndarray]]:
     """Ground-truth documents and images of a scene bag, both by (scene, index)."""
     from bilinear_aod.episodes.reader import BagReader
-    from bilinear_aod.nodes.messages import image_array, stamp_ns
+    from bilinear_aod.interfaces.messages import image_array, stamp_ns
 
     ns = namespace.rstrip('/')
     topics = [f'{ns}/viewpoint']
@@ -536,9 +539,9 @@ class BagSceneSource:
     :raises UnknownViewError: for a bag without a complete grid of some scene.
     """
 
-    def __init__(self, path: str | Path, namespace: str = '/aod') -> None:
+    def __init__(self, path: str | Path, namespace: str = NAMESPACE) -> None:
         from bilinear_aod.episodes.reader import BagReader
-        from bilinear_aod.nodes.messages import image_array, stamp_ns
+        from bilinear_aod.interfaces.messages import image_array, stamp_ns
 
         ns = namespace.rstrip('/')
         images: dict[int, np.ndarray] = {}
@@ -646,8 +649,7 @@ def write_scene_bag(
     from tqdm.auto import tqdm
 
     from bilinear_aod.episodes.writer import BagWriter
-    from bilinear_aod.interfaces import typestore
-    from bilinear_aod.nodes import messages
+    from bilinear_aod.interfaces import messages, typestore
 
     truth = dataset if dataset is not None else getattr(source, 'dataset', None)
     ids = list(scene_ids) if scene_ids is not None else source.scene_ids()
@@ -663,9 +665,9 @@ def write_scene_bag(
         for sid, index in tqdm(jobs, desc='scene bag', unit='view', disable=not progress):
             v = source.view(sid, index)
             stamp += 1_000_000
-            bag.write('/aod/image', messages.image(v.image, stamp), stamp)
+            bag.write(f'{NAMESPACE}/image', messages.image(v.image, stamp), stamp)
             bag.write(
-                '/aod/viewpoint',
+                f'{NAMESPACE}/viewpoint',
                 messages.viewpoint(
                     stamp,
                     episode_id='',
@@ -682,6 +684,6 @@ def write_scene_bag(
                 doc = _truth_document(
                     truth.scene(sid), index, split_of.get(sid, ''), truth.targets(sid)
                 )
-                bag.write(f'/aod/{GROUND_TRUTH_TOPIC}', string(data=doc), stamp)
+                bag.write(f'{NAMESPACE}/{GROUND_TRUTH_TOPIC}', string(data=doc), stamp)
             count += 1
     return count

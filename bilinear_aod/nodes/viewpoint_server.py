@@ -18,7 +18,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from bilinear_aod.nodes import messages
+from bilinear_aod.interfaces import messages
 from bilinear_aod.nodes.base import NodeLogic, Ports
 from bilinear_aod.nodes.sources import SceneSource, UnknownViewError, open_source
 from bilinear_aod.paths import default_data_dir

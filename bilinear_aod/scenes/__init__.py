@@ -2,8 +2,7 @@
 
 - :func:`load_scene` reads one BOP scene folder, :func:`load_scenes` a folder of them;
 - :class:`Dataset` adds the seen / unseen splits and the target objects;
-- :mod:`bilinear_aod.scenes.synth` generates a T-LESS-like dataset in the same layout;
-- :mod:`bilinear_aod.scenes.stats` measures how hard the task is on a set of scenes.
+- :mod:`bilinear_aod.scenes.synth` generates a T-LESS-like dataset in the same layout.
 """
 
 from bilinear_aod.scenes.bop import (

@@ -16,7 +16,7 @@
 Convert between rclpy messages and the typestore messages of ``bilinear_aod``.
 
 One generic converter, by field names, driven by the typestore's field definitions
-(``bilinear_aod.graph.types.wire_fields``), so nothing here names a message type. Primitive
+(``bilinear_aod.interfaces.codec.wire_fields``), so nothing here names a message type. Primitive
 arrays travel as one buffer both ways: an rclpy ``uint8[]`` sequence (``array.array('B')``,
 an image's ``data``) becomes a numpy view of the same bytes, and a numpy array becomes an
 ``array.array`` built from its bytes in one copy. No rclpy import is needed here: the rclpy
@@ -26,8 +26,8 @@ message classes are found by name (``pkg.msg.Name``).
 import array
 import importlib
 
-from bilinear_aod.graph.types import wire_fields
 from bilinear_aod.interfaces import typestore
+from bilinear_aod.interfaces.codec import wire_fields
 import numpy as np
 
 __all__ = ['from_ros', 'ros_class', 'to_ros']

@@ -26,6 +26,7 @@ is the Jazzy ``main()``.
 import inspect
 import signal
 
+from bilinear_aod.interfaces import NAMESPACE, QOS_DEPTH
 from bilinear_aod.interfaces import topic as topic_spec
 from bilinear_aod.nodes import Ports
 from bilinear_aod.nodes.params import build_params, param_specs
@@ -38,15 +39,13 @@ from rclpy.signals import SignalHandlerOptions
 
 __all__ = ['LogicNode', 'main']
 
-QOS_DEPTH = 10  # RELIABLE, VOLATILE, KEEP_LAST 10: the graph's QoS (DESIGN section 3)
-
 
 class LogicNode(Node):
     """A ROS 2 node that runs one node logic class of ``bilinear_aod.nodes``."""
 
     def __init__(self, logic_cls):
         # /aod unless remapped (ros2 run ... --ros-args -r __ns:=/robot, or launch's namespace)
-        super().__init__(logic_cls.NAME, namespace='aod')
+        super().__init__(logic_cls.NAME, namespace=NAMESPACE)
         values = {}
         for spec in param_specs(logic_cls.PARAMS):
             descriptor = ParameterDescriptor(description=spec.description)

@@ -1,5 +1,8 @@
 """How hard the task is on a set of scenes, measured before anyone trains on it.
 
+It scores scenes with :class:`~bilinear_aod.task.SceneTask`, so it sits above the task layer
+and outside :mod:`bilinear_aod.scenes`.
+
 For every scene and task variant: from how many views the targets are identified, how many
 start views leave work to do, the oracle's shortest paths (in the variant's actions and in
 single-cell grid moves), and the exact success rate and path length of the uniform random

@@ -1,7 +1,8 @@
 """Builders of the graph's messages (typestore objects) and small helpers to read them.
 
-Every node builds its output through these functions, so that the fields the episode assembler
-relies on (stamps, episode ids, steps) are filled the same way everywhere.
+Every node, tool and test builds messages through these functions, so that the fields the
+episode assembler relies on (stamps, episode ids, steps) are filled the same way everywhere.
+The ``EpisodeEvent`` codes are the constants of ``EpisodeEvent.msg``, read from the typestore.
 """
 
 from __future__ import annotations
@@ -11,12 +12,14 @@ from typing import Any
 
 import numpy as np
 
-from bilinear_aod.interfaces import typestore
+from bilinear_aod.interfaces.types import OUR_TYPES, typestore
 
 __all__ = [
     'ABORTED',
     'END',
+    'EPISODE_EVENT',
     'ERROR',
+    'EVENT_CODES',
     'START',
     'STEP',
     'box_tuple',
@@ -32,10 +35,24 @@ __all__ = [
     'viewpoint',
 ]
 
-_PKG = 'bilinear_aod_interfaces/msg/'
+EPISODE_EVENT = OUR_TYPES + 'EpisodeEvent'
+"""Full type name of the ``/aod/episode`` messages."""
 
-START, STEP, END, ERROR, ABORTED = 0, 1, 2, 3, 4
-"""``EpisodeEvent`` event codes (the constants of ``EpisodeEvent.msg``)."""
+EVENT_CODES: dict[str, int] = {
+    name: int(value) for name, _, value in typestore().fielddefs[EPISODE_EVENT][0]
+}
+"""``EpisodeEvent`` event code by name, as ``EpisodeEvent.msg`` declares them."""
+
+START = EVENT_CODES['START']
+"""The episode starts (step 0, the start view)."""
+STEP = EVENT_CODES['STEP']
+"""One action was taken."""
+END = EVENT_CODES['END']
+"""The episode ended: success, or the step budget ran out."""
+ERROR = EVENT_CODES['ERROR']
+"""The episode could not go on."""
+ABORTED = EVENT_CODES['ABORTED']
+"""The episode was cut short."""
 
 
 def _types() -> dict[str, Any]:
@@ -89,15 +106,37 @@ def image(pixels: np.ndarray, stamp: int, frame_id: str = 'camera') -> Any:
 
 
 def image_array(msg: Any) -> np.ndarray:
-    """The pixels of an ``rgb8`` image message as ``(H, W, 3)`` uint8, without a copy.
+    """An ``sensor_msgs/msg/Image`` as an H x W x 3 uint8 RGB array, without per-byte lists.
 
-    :param msg: the image message (``data`` a numpy array, bytes or any buffer).
-    :return: the pixels.
-    :raises ValueError: for another encoding or data too short for the size.
+    :param msg: the decoded Image (``data`` is a numpy view of the CDR buffer).
+    :return: the image; a view where the layout allows, a copy for ``bgr8``/``rgba8``/
+        ``mono8``.
+    :raises ValueError: for an encoding other than ``rgb8``, ``bgr8``, ``rgba8``, ``bgra8`` or
+        ``mono8``, or data too short for its size.
     """
-    from bilinear_aod.episodes.transitions import image_array as _decode
-
-    return _decode(msg)
+    channels = {'rgb8': 3, 'bgr8': 3, 'rgba8': 4, 'bgra8': 4, 'mono8': 1}.get(msg.encoding)
+    if channels is None:
+        raise ValueError(f'image encoding {msg.encoding!r} is not supported (use rgb8)')
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    data = (
+        np.frombuffer(msg.data, dtype=np.uint8)
+        if not isinstance(msg.data, np.ndarray)
+        else msg.data
+    )
+    if step < width * channels or data.size < height * step:
+        raise ValueError(
+            f'image data of {data.size} bytes is too short for {height} x {width} '
+            f'{msg.encoding} with step {step}'
+        )
+    rows = data[: height * step].reshape(height, step)[:, : width * channels]
+    image = rows.reshape(height, width, channels)
+    if msg.encoding in ('bgr8', 'bgra8'):
+        image = image[:, :, 2::-1]
+    elif channels == 4:
+        image = image[:, :, :3]
+    elif channels == 1:
+        image = np.repeat(image, 3, axis=2)
+    return np.ascontiguousarray(image)
 
 
 def viewpoint(
@@ -116,7 +155,7 @@ def viewpoint(
 
     :return: the message.
     """
-    return _types()[_PKG + 'Viewpoint'](
+    return _types()[OUR_TYPES + 'Viewpoint'](
         header=header(stamp, frame_id),
         episode_id=episode_id,
         step=int(step),
@@ -133,7 +172,7 @@ def view_request(stamp: int, *, episode_id: str, step: int, scene_id: str, index
 
     :return: the message.
     """
-    return _types()[_PKG + 'ViewRequest'](
+    return _types()[OUR_TYPES + 'ViewRequest'](
         header=header(stamp),
         episode_id=episode_id,
         step=int(step),
@@ -159,7 +198,7 @@ def next_view(
 
     :return: the message.
     """
-    return _types()[_PKG + 'NextView'](
+    return _types()[OUR_TYPES + 'NextView'](
         header=header(stamp),
         episode_id=episode_id,
         step=int(step),
@@ -180,7 +219,7 @@ def oriented_box(box: Sequence[float]) -> Any:
     :return: the message.
     """
     cx, cy, w, h, angle = (float(v) for v in box)
-    return _types()[_PKG + 'OrientedBox'](
+    return _types()[OUR_TYPES + 'OrientedBox'](
         center_x=cx, center_y=cy, width=w, height=h, angle_deg=angle
     )
 
@@ -218,7 +257,7 @@ def detection(
 
     :return: the message.
     """
-    return _types()[_PKG + 'Detection'](
+    return _types()[OUR_TYPES + 'Detection'](
         header=header(stamp, frame_id),
         episode_id=episode_id,
         step=int(step),
@@ -261,7 +300,7 @@ def episode_event(
         if identified is None
         else np.asarray(identified, dtype=bool).reshape(-1)
     )
-    return _types()[_PKG + 'EpisodeEvent'](
+    return _types()[EPISODE_EVENT](
         header=header(stamp),
         episode_id=episode_id,
         event=int(event),
