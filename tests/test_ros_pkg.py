@@ -107,9 +107,11 @@ def test_each_node_module_is_a_thin_shell_over_its_logic_class() -> None:
         'node.destroy_node()',
         'rclpy.try_shutdown()',
         'ParameterDescriptor(description=spec.description)',
-        'raw=logic_cls.RAW',
+        'build_node(logic_cls, params, ports)',
+        'wiring.connect(',
     ):
         assert needed in shell
+    assert 'inspect' not in shell  # the shell contract (nodes.base.build_node) says it all
 
 
 def test_config_yaml_holds_valid_parameters_of_every_node() -> None:

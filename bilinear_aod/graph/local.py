@@ -16,7 +16,7 @@ from typing import Any
 
 from bilinear_aod.interfaces import topic as topic_spec
 from bilinear_aod.interfaces.codec import decode, encode
-from bilinear_aod.nodes.base import NodeLogic, Ports
+from bilinear_aod.nodes.base import NodeLogic, Ports, wire
 
 __all__ = ['LocalGraph']
 
@@ -77,8 +77,11 @@ class LocalGraph:
         """
         node = factory(self.ports(getattr(factory, 'NAME', 'node')))
         self.nodes.append(node)
-        for topic, handler in node.subscriptions().items():
-            self._handlers.setdefault(topic, []).append((node, handler))
+        # unguarded: a handler's exception reaches the test that drives the graph
+        wire(node, guard=False).connect(
+            lambda topic, handler: self._handlers.setdefault(topic, []).append((node, handler)),
+            lambda topic: None,
+        )
         return node
 
     def step(self) -> bool:

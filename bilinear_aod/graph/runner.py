@@ -13,7 +13,6 @@ bus. ``bilinear-aod node <kind>`` calls it.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping
-import inspect
 import logging
 import os
 import signal
@@ -23,7 +22,7 @@ from typing import Any
 
 from bilinear_aod.graph.dds import Bus, Publisher, Subscription
 from bilinear_aod.interfaces import NAMESPACE
-from bilinear_aod.nodes import NODES, NodeLogic, Ports
+from bilinear_aod.nodes import NODES, NodeLogic, Ports, build_node
 from bilinear_aod.nodes.params import build_params, load_params_file, parse_assignments
 
 __all__ = ['NodeRun', 'node_class', 'node_params', 'run_node']
@@ -85,36 +84,26 @@ class NodeRun:
     :param cls: the logic class.
     :param params: its parameters.
     :param bus: an open bus (closed by :meth:`close`).
-    :param make: ``make(params, ports) -> node`` instead of ``cls(params, ports)``.
     """
 
-    def __init__(
-        self,
-        cls: type[NodeLogic],
-        params: Any,
-        bus: Bus,
-        make: Callable[[Any, Ports], NodeLogic] | None = None,
-    ) -> None:
+    def __init__(self, cls: type[NodeLogic], params: Any, bus: Bus) -> None:
         self.bus = bus
         self.log = logging.getLogger(f'bilinear_aod.node.{bus.node_name}')
         self._stop = threading.Event()
         self.publishers: dict[str, Publisher] = {}
         self.subscriptions: dict[str, Subscription] = {}
-        ports = Ports(publish=self._publish, log=self.log, matched=self._matched)
-        # Heavy loading first, then readers, then writers: a peer that sees this node's
-        # writers (the policy waits for them) knows that its readers exist too.
-        if make is not None:
-            self.node = make(params, ports)
-        elif 'namespace' in inspect.signature(cls).parameters:  # the recorder names topics
-            self.node = cls(params, ports, namespace=bus.namespace)  # type: ignore[call-arg]
-        else:
-            self.node = cls(params, ports)
-        for topic, handler in self.node.subscriptions().items():
-            self.subscriptions[topic] = bus.subscribe(
-                topic, self._guarded(topic, handler), raw=cls.RAW
-            )
-        self.publishers.update({t: bus.publisher(t) for t in cls.PUBLISHES})
-        self.exit_when_done = bool(getattr(params, 'exit_when_done', False))
+        ports = Ports(
+            publish=self._publish, log=self.log, matched=self._matched, namespace=bus.namespace
+        )
+        self.wiring = build_node(cls, params, ports)
+        self.node = self.wiring.node
+        self.wiring.connect(self._subscribe, self._advertise)
+
+    def _subscribe(self, topic: str, handler: Callable[[Any], None]) -> None:
+        self.subscriptions[topic] = self.bus.subscribe(topic, handler, raw=self.wiring.raw)
+
+    def _advertise(self, topic: str) -> None:
+        self.publishers[topic] = self.bus.publisher(topic)
 
     def _publish(self, topic: str, msg: Any) -> None:
         self.publishers[topic].publish(msg)
@@ -126,15 +115,6 @@ class NodeRun:
             return 0 if pub is None else pub.matched() - (topic in self.subscriptions)
         sub = self.subscriptions.get(topic)
         return 0 if sub is None else sub.matched() - (topic in self.publishers)
-
-    def _guarded(self, topic: str, handler: Callable[[Any], None]) -> Callable[[Any], None]:
-        def call(msg: Any) -> None:
-            try:
-                handler(msg)
-            except Exception:  # a bad message or a bug must not take the node down
-                self.log.exception(f'handling a message on {self.bus.resolve(topic)} failed')
-
-        return call
 
     def stop(self) -> None:
         """Make :meth:`spin` return (thread- and signal-safe)."""
@@ -149,7 +129,7 @@ class NodeRun:
             if self._stop.is_set():
                 break
             node.tick()
-            if self.exit_when_done and node.finished:
+            if self.wiring.done:
                 break
 
     def close(self) -> None:

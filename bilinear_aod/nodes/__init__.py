@@ -17,7 +17,7 @@ names ``bilinear-aod node`` takes to the classes.
 
 from __future__ import annotations
 
-from bilinear_aod.nodes.base import NodeLogic, Ports, RecordingPorts
+from bilinear_aod.nodes.base import NodeLogic, Ports, RecordingPorts, Wiring, build_node, wire
 from bilinear_aod.nodes.detector import DetectorNode, DetectorParams
 from bilinear_aod.nodes.errors import (
     MissingCheckpointError,
@@ -60,11 +60,14 @@ __all__ = [
     'SessionLockedError',
     'ViewpointServer',
     'ViewpointServerParams',
+    'Wiring',
+    'build_node',
     'build_params',
     'load_params_file',
     'node_key_regex',
     'param_specs',
     'parse_assignments',
+    'wire',
 ]
 
 NODES: dict[str, type[NodeLogic]] = {

@@ -1,16 +1,20 @@
-"""What every node's logic has: its ports to the middleware, and the shape shells rely on.
+"""What every node's logic has, and the one contract between it and a transport.
 
 A node's logic is a :class:`NodeLogic` subclass made from a parameter dataclass and a
-:class:`Ports`. The shells (the Cyclone DDS runner in :mod:`bilinear_aod.graph.runner`, the
-rclpy nodes in ``ros2_ws/src/bilinear_aod_ros``) do only this:
+:class:`Ports` (publishing, clocks, logging, match counts, the namespace). Every transport (the
+Cyclone DDS runner in :mod:`bilinear_aod.graph.runner`, the rclpy nodes in
+``ros2_ws/src/bilinear_aod_ros``, the in-process :mod:`bilinear_aod.graph.local`) gets what it
+needs from :func:`build_node` (or :func:`wire` for a logic object it was handed), a
+:class:`Wiring`, and does only this:
 
-- subscribe each topic of :meth:`NodeLogic.subscriptions` and hand every message (a typestore
-  object, or the CDR bytes where :attr:`NodeLogic.RAW`) to its handler;
-- give :attr:`Ports.publish` a way to publish typestore objects on the topics of
-  :attr:`NodeLogic.PUBLISHES`, and :attr:`Ports.matched` the match counts of its endpoints;
+- :meth:`Wiring.connect`: subscribe each topic to its handler (which takes a typestore object,
+  or the CDR bytes where :attr:`Wiring.raw`; a handler that raises is logged and the node goes
+  on), then create the publishers, last, so that a peer that sees them (the policy waits for
+  them) sees a ready node;
+- route :attr:`Ports.publish` to those publishers, and :attr:`Ports.matched` to their match
+  counts;
 - call :meth:`NodeLogic.tick` about every :attr:`NodeLogic.tick_period_s` seconds (timeouts,
-  start-up), stop when :attr:`NodeLogic.finished` and ``exit_when_done``, and call
-  :meth:`NodeLogic.close` on shutdown.
+  start-up), stop when :attr:`Wiring.done`, and call :meth:`NodeLogic.close` on shutdown.
 """
 
 from __future__ import annotations
@@ -19,9 +23,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 import logging
 import time
+import traceback
 from typing import Any, ClassVar, Protocol
 
-__all__ = ['Logger', 'NodeLogic', 'Ports', 'RecordingPorts']
+from bilinear_aod.interfaces import NAMESPACE
+
+__all__ = ['Logger', 'NodeLogic', 'Ports', 'RecordingPorts', 'Wiring', 'build_node', 'wire']
 
 
 class Logger(Protocol):
@@ -60,15 +67,21 @@ class Ports:
     matched: Callable[[str, str], int] = _always_matched
     """``matched('pub' | 'sub', topic)``: how many remote endpoints match the node's
     publisher (subscribers) or subscription (publishers) on ``topic``."""
+    namespace: str = NAMESPACE
+    """The namespace the node's relative topic names resolve in (the recorder names its bag
+    topics with it)."""
 
 
 class RecordingPorts(Ports):
     """Ports that keep what was published, with a settable clock: for tests and tools.
 
     :param start_ns: the wall clock's first value.
+    :param namespace: the node's namespace.
     """
 
-    def __init__(self, start_ns: int = 1_700_000_000_000_000_000) -> None:
+    def __init__(
+        self, start_ns: int = 1_700_000_000_000_000_000, namespace: str = NAMESPACE
+    ) -> None:
         self.sent: list[tuple[str, Any]] = []
         """``(topic, msg)`` in publication order."""
         self.clock_ns = start_ns
@@ -85,6 +98,7 @@ class RecordingPorts(Ports):
             now_ns=self._now_ns,
             monotonic=lambda: self.time_s,
             matched=lambda kind, topic: self.matches.get((kind, topic), 1),
+            namespace=namespace,
         )
 
     def _now_ns(self) -> int:
@@ -173,3 +187,85 @@ class NodeLogic:
         """
         assert topic in self.PUBLISHES, f'{self.NAME} does not publish {topic}'
         self.ports.publish(topic, msg)
+
+
+Handler = Callable[[Any], None]
+
+
+@dataclass(frozen=True)
+class Wiring:
+    """What a transport needs to run one node's logic (see :func:`build_node`, :func:`wire`)."""
+
+    node: NodeLogic
+    """The logic."""
+    handlers: dict[str, Handler]
+    """Relative topic name -> handler, for every topic it subscribes to."""
+    publishes: tuple[str, ...]
+    """Relative names of the topics it publishes."""
+    raw: bool
+    """Whether the handlers take the CDR bytes instead of decoded messages."""
+    exit_when_done: bool
+    """Whether the transport stops once :attr:`NodeLogic.finished` (the parameter of the same
+    name; ``False`` for a node that has none)."""
+
+    def connect(
+        self, subscribe: Callable[[str, Handler], object], advertise: Callable[[str], object]
+    ) -> None:
+        """Create the node's endpoints on a transport: readers first, writers last.
+
+        :param subscribe: ``subscribe(topic, handler)`` creates one reader.
+        :param advertise: ``advertise(topic)`` creates one writer.
+        """
+        for topic, handler in self.handlers.items():
+            subscribe(topic, handler)
+        for topic in self.publishes:
+            advertise(topic)
+
+    @property
+    def done(self) -> bool:
+        """Whether the transport should stop: the node is finished and exits when done."""
+        return self.exit_when_done and self.node.finished
+
+
+def _guarded(node: NodeLogic, topic: str, handler: Handler) -> Handler:
+    def call(msg: Any) -> None:
+        try:
+            handler(msg)
+        except Exception:  # a bad message or a bug must not take the node down
+            where = f'{node.ports.namespace.rstrip("/")}/{topic}'
+            node.log.error(f'handling a message on {where} failed:\n{traceback.format_exc()}')
+
+    return call
+
+
+def wire(node: NodeLogic, *, guard: bool = True) -> Wiring:
+    """The wiring of a logic object.
+
+    :param node: the logic, made with the transport's ports.
+    :param guard: log a handler's exception and go on (the policy of every node); ``False``
+        lets it through (the in-process graph of the tests, so that they see it).
+    :return: its wiring.
+    """
+    handlers = node.subscriptions()
+    if guard:
+        handlers = {t: _guarded(node, t, h) for t, h in handlers.items()}
+    return Wiring(
+        node=node,
+        handlers=handlers,
+        publishes=tuple(node.PUBLISHES),
+        raw=node.RAW,
+        exit_when_done=bool(getattr(node.params, 'exit_when_done', False)),
+    )
+
+
+def build_node(cls: type[NodeLogic], params: Any, ports: Ports) -> Wiring:
+    """Build a node's logic from its parameters and the transport's ports, and wire it.
+
+    Heavy loading (scenes, checkpoint) happens here, before the transport creates any endpoint.
+
+    :param cls: the logic class.
+    :param params: an instance of its :attr:`NodeLogic.PARAMS`.
+    :param ports: the transport's ports (with the node's namespace).
+    :return: the wiring.
+    """
+    return wire(cls(params, ports))

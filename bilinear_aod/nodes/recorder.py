@@ -87,8 +87,7 @@ class EpisodeRecorder(NodeLogic):
     """Writes what it receives into a bag.
 
     :param params: its parameters.
-    :param ports: its ports.
-    :param namespace: the graph's namespace (bag topics are ``<namespace>/<topic>``).
+    :param ports: its ports; bag topics are ``<ports.namespace>/<topic>``.
     """
 
     NAME = 'episode_recorder'
@@ -97,10 +96,10 @@ class EpisodeRecorder(NodeLogic):
     RAW = True
     tick_period_s = 1.0
 
-    def __init__(self, params: RecorderParams, ports: Ports, namespace: str = NAMESPACE) -> None:
+    def __init__(self, params: RecorderParams, ports: Ports) -> None:
         super().__init__(params, ports)
         self.path = Path(params.output) if params.output else default_bag_path()
-        self.namespace = namespace.rstrip('/') or ''
+        self.namespace = ports.namespace.rstrip('/') or ''
         self.bag = BagWriter(
             self.path,
             chunk_size=params.chunk_size,

@@ -17,18 +17,17 @@ The rclpy shell around a ``bilinear_aod.nodes`` logic class, shared by the four 
 
 :class:`LogicNode` declares one ROS parameter per field of the logic's parameter dataclass
 (its default, and its docstring as the ``ParameterDescriptor`` description), builds the
-dataclass from the values, creates a publisher per published topic and a subscription per
-handler (``raw=True`` for the recorder, which wants the CDR bytes), converts messages with
-:mod:`bilinear_aod_ros.convert`, and calls the logic's ``tick`` from a timer. :func:`main`
-is the Jazzy ``main()``.
+dataclass from the values and the logic with ``bilinear_aod.nodes.build_node``, creates the
+subscriptions and publishers its wiring asks for (``raw=True`` for the recorder, which wants
+the CDR bytes), converts messages with :mod:`bilinear_aod_ros.convert`, and calls the logic's
+``tick`` from a timer. :func:`main` is the Jazzy ``main()``.
 """
 
-import inspect
 import signal
 
 from bilinear_aod.interfaces import NAMESPACE, QOS_DEPTH
 from bilinear_aod.interfaces import topic as topic_spec
-from bilinear_aod.nodes import Ports
+from bilinear_aod.nodes import Ports, build_node
 from bilinear_aod.nodes.params import build_params, param_specs
 from bilinear_aod_ros.convert import from_ros, ros_class, to_ros
 from rcl_interfaces.msg import ParameterDescriptor
@@ -58,32 +57,23 @@ class LogicNode(Node):
             log=self.get_logger(),
             now_ns=lambda: self.get_clock().now().nanoseconds,
             matched=self._matched,
+            namespace=self.get_namespace(),
         )
-        if 'namespace' in inspect.signature(logic_cls).parameters:  # the recorder
-            self.logic = logic_cls(params, ports, namespace=self.get_namespace())
-        else:
-            self.logic = logic_cls(params, ports)
-        for name, handler in self.logic.subscriptions().items():
-            typename = topic_spec(name).typename
-            self.create_subscription(
-                ros_class(typename),
-                name,
-                self._callback(handler, typename, logic_cls.RAW),
-                QOS_DEPTH,
-                raw=logic_cls.RAW,
-            )
-        # writers last: a peer that sees them (the policy waits for them) sees a ready node
-        for name in logic_cls.PUBLISHES:
-            self._publishers_by_topic[name] = self.create_publisher(
-                ros_class(topic_spec(name).typename), name, QOS_DEPTH
-            )
-        self._exit_when_done = bool(getattr(params, 'exit_when_done', False))
+        self.wiring = build_node(logic_cls, params, ports)
+        self.logic = self.wiring.node
+        self.wiring.connect(self._subscribe, self._advertise)
         self.create_timer(logic_cls.tick_period_s, self._tick)
 
-    def _callback(self, handler, typename, raw):
-        if raw:
-            return handler
-        return lambda msg: handler(from_ros(msg, typename))
+    def _subscribe(self, name, handler):
+        typename = topic_spec(name).typename
+        raw = self.wiring.raw
+        callback = handler if raw else (lambda msg: handler(from_ros(msg, typename)))
+        self.create_subscription(ros_class(typename), name, callback, QOS_DEPTH, raw=raw)
+
+    def _advertise(self, name):
+        self._publishers_by_topic[name] = self.create_publisher(
+            ros_class(topic_spec(name).typename), name, QOS_DEPTH
+        )
 
     def _publish(self, name, msg):
         self._publishers_by_topic[name].publish(to_ros(msg, topic_spec(name).typename))
@@ -99,7 +89,7 @@ class LogicNode(Node):
 
     def _tick(self):
         self.logic.tick()
-        if self._exit_when_done and self.logic.finished:
+        if self.wiring.done:
             self.context.try_shutdown()  # rclpy.spin then raises ExternalShutdownException
 
     def close(self):
