@@ -20,8 +20,101 @@ from tqdm import tqdm
 
 from bilinear_aod.envs.aod import AODEnv
 from bilinear_aod.envs.baselines import Policy
+from bilinear_aod.task import SceneTask
 
-__all__ = ['EpisodeRecord', 'EvalResult', 'episode_seed', 'evaluate', 'markdown_table']
+__all__ = [
+    'EpisodePlan',
+    'EpisodeRecord',
+    'EvalResult',
+    'Rates',
+    'evaluate',
+    'markdown_table',
+    'rates',
+    'start_plans',
+    'start_seed',
+]
+
+
+@dataclass(frozen=True)
+class Rates:
+    """SR and APL of a set of episodes that ended with success or failure.
+
+    Every figure is ``None`` where there is no episode to take it over (never NaN, so that the
+    JSON stays JSON).
+    """
+
+    n: int
+    """Episodes counted."""
+    sr: float | None
+    """Success rate."""
+    apl: float | None
+    """Mean path length of the successful episodes."""
+    apl_all: float | None
+    """Mean path length of all episodes (failures at their full length)."""
+
+
+def rates(episodes: Iterable[tuple[bool, int]]) -> Rates:
+    """SR and APL over episodes, the one place they are computed.
+
+    :param episodes: ``(success, path_length)`` per counted episode.
+    :return: the figures.
+    """
+    pairs = [(bool(ok), int(n)) for ok, n in episodes]
+    wins = [n for ok, n in pairs if ok]
+    return Rates(
+        n=len(pairs),
+        sr=float(np.mean([ok for ok, _ in pairs])) if pairs else None,
+        apl=float(np.mean(wins)) if wins else None,
+        apl_all=float(np.mean([n for _, n in pairs])) if pairs else None,
+    )
+
+
+def start_seed(seed: int, scene_id: str, start_view: int) -> int:
+    """A seed per (evaluation seed, scene, start view), independent of evaluation order.
+
+    :param seed: evaluation seed.
+    :param scene_id: scene.
+    :param start_view: start view.
+    :return: a 63-bit seed.
+    """
+    digest = hashlib.blake2b(f'{seed}/{scene_id}/{start_view}'.encode(), digest_size=8).digest()
+    return int.from_bytes(digest, 'little') >> 1
+
+
+@dataclass(frozen=True)
+class EpisodePlan:
+    """One episode of a schedule: where it starts and how its policy is seeded."""
+
+    scene_id: str
+    targets: tuple[int, ...]
+    start_view: int
+    seed: int
+    """Seeds the policy for this episode (:func:`start_seed`)."""
+
+
+def start_plans(tasks: Iterable[SceneTask], seed: int, start_stride: int = 1) -> list[EpisodePlan]:
+    """The start-view schedule: one episode from every start view of every scene, in order.
+
+    Evaluation and the policy node's ``all_starts`` schedule both run it.
+
+    :param tasks: the scenes' tasks (targets included), in running order.
+    :param seed: the evaluation seed (:func:`start_seed` seeds each episode from it).
+    :param start_stride: use every ``start_stride``-th start view of each scene (1: all).
+    :return: the plans; none for a scene without start views.
+    :raises ValueError: for a stride below 1.
+    """
+    if start_stride < 1:
+        raise ValueError(f'start_stride must be >= 1, got {start_stride}')
+    return [
+        EpisodePlan(
+            task.scene.scene_id,
+            task.targets,
+            int(v),
+            start_seed(seed, task.scene.scene_id, int(v)),
+        )
+        for task in tasks
+        for v in task.start_views()[::start_stride]
+    ]
 
 
 @dataclass(frozen=True)
@@ -63,26 +156,24 @@ class EvalResult:
         return len(self.episodes)
 
     @property
-    def sr(self) -> float:
-        """Success rate."""
-        return (
-            float(np.mean([e.success for e in self.episodes])) if self.episodes else float('nan')
-        )
+    def rates(self) -> Rates:
+        """SR and APL over the episodes."""
+        return rates((e.success, e.path_length) for e in self.episodes)
 
     @property
-    def apl(self) -> float:
-        """Mean path length of the successful episodes."""
-        lengths = [e.path_length for e in self.episodes if e.success]
-        return float(np.mean(lengths)) if lengths else float('nan')
+    def sr(self) -> float | None:
+        """Success rate (``None`` without episodes)."""
+        return self.rates.sr
 
     @property
-    def apl_all(self) -> float:
-        """Mean path length of all episodes (failures at the action limit)."""
-        return (
-            float(np.mean([e.path_length for e in self.episodes]))
-            if self.episodes
-            else float('nan')
-        )
+    def apl(self) -> float | None:
+        """Mean path length of the successful episodes (``None`` without any)."""
+        return self.rates.apl
+
+    @property
+    def apl_all(self) -> float | None:
+        """Mean path length of all episodes, failures at the action limit."""
+        return self.rates.apl_all
 
     def per_scene(self) -> dict[str, dict[str, float]]:
         """SR and APL per scene."""
@@ -117,18 +208,6 @@ class EvalResult:
         return out
 
 
-def episode_seed(seed: int, scene_id: str, start_view: int) -> int:
-    """A seed per (evaluation seed, scene, start view), independent of evaluation order.
-
-    :param seed: evaluation seed.
-    :param scene_id: scene.
-    :param start_view: start view.
-    :return: a 63-bit seed.
-    """
-    digest = hashlib.blake2b(f'{seed}/{scene_id}/{start_view}'.encode(), digest_size=8).digest()
-    return int.from_bytes(digest, 'little') >> 1
-
-
 def evaluate(
     env: AODEnv,
     policy: Policy,
@@ -151,16 +230,13 @@ def evaluate(
     :param start_stride: use every ``start_stride``-th start view of each scene (1: all).
     :return: the result.
     """
-    if start_stride < 1:
-        raise ValueError(f'start_stride must be >= 1, got {start_stride}')
     ids = list(scene_ids) if scene_ids is not None else env.scene_ids
-    jobs = [(sid, int(v)) for sid in ids for v in env.task(sid).start_views()[::start_stride]]
+    plans = start_plans((env.task(sid) for sid in ids), seed, start_stride)
     result = EvalResult(getattr(policy, 'name', type(policy).__name__), split, env.config.variant)
-    for sid, start in tqdm(
-        jobs, desc=f'evaluate {result.policy}', disable=not progress, unit='ep'
-    ):
+    for plan in tqdm(plans, desc=f'evaluate {result.policy}', disable=not progress, unit='ep'):
+        sid, start = plan.scene_id, plan.start_view
         obs, info = env.reset(options={'scene_id': sid, 'start_view': start})
-        policy.reset(episode_seed(seed, sid, start))
+        policy.reset(plan.seed)
         views, actions = [start], []
         done = False
         success = False
@@ -198,7 +274,11 @@ def markdown_table(results: Iterable[EvalResult]) -> str:
     ]
     for r in results:
         lines.append(
-            f'| {r.policy} | {r.variant} | {r.split} | {r.n} | {r.sr:.1%} | {r.apl:.2f} '
-            f'| {r.apl_all:.2f} |'
+            f'| {r.policy} | {r.variant} | {r.split} | {r.n} | {_fmt(r.sr, ".1%")} '
+            f'| {_fmt(r.apl, ".2f")} | {_fmt(r.apl_all, ".2f")} |'
         )
     return '\n'.join(lines)
+
+
+def _fmt(value: float | None, spec: str) -> str:
+    return 'n/a' if value is None else format(value, spec)

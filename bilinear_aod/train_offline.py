@@ -24,9 +24,10 @@ from tqdm.auto import tqdm
 
 from bilinear_aod.agents.checkpoint import CHECKPOINT_FILE, save_checkpoint
 from bilinear_aod.agents.dqn import DQNAgent, DQNConfig
-from bilinear_aod.envs.observation import make_observation, observation_shape
+from bilinear_aod.envs.observation import make_observation, message_observation, observation_shape
 from bilinear_aod.errors import BilinearAodError
 from bilinear_aod.experiments import task_variant
+from bilinear_aod.interfaces.messages import identified_mask
 from bilinear_aod.nets import QNetConfig
 from bilinear_aod.task import TaskConfig
 from bilinear_aod.train import BEST_DIR
@@ -102,26 +103,18 @@ def bag_observation_fn(
     :return: ``(image, detection, episode) -> obs``.
     """
 
+    n_box = n_box_channels if variant == 'mop2' else 0
+
     def fn(image: np.ndarray, detection: Any, episode: Any) -> np.ndarray:
-        if variant != 'mop2':
+        if not n_box:
             return make_observation(image, image_size)
         # The targets found so far: every view of the episode up to this one.
         k = next(i for i, v in enumerate(episode.views) if v.detection is detection)
-        targets = list(episode.target_ids)
-        found = [False] * n_box_channels
+        found = 0
         for view in episode.views[: k + 1]:
-            det = view.detection
-            for slot, obj in enumerate(targets[:n_box_channels]):
-                if det is not None and obj in list(det.object_ids):
-                    found[slot] |= bool(det.identified[list(det.object_ids).index(obj)])
-        boxes: list[Any] = [None] * n_box_channels
-        if detection is not None:
-            ids = list(detection.object_ids)
-            for slot, obj in enumerate(targets[:n_box_channels]):
-                if obj in ids:
-                    b = detection.boxes[ids.index(obj)]
-                    boxes[slot] = (b.center_x, b.center_y, b.width, b.height, b.angle_deg)
-        return make_observation(image, image_size, boxes, found)
+            if view.detection is not None:
+                found |= identified_mask(view.detection, episode.target_ids)
+        return message_observation(image, image_size, detection, episode.target_ids, found, n_box)
 
     return fn
 

@@ -1,10 +1,19 @@
-"""Baseline policies of the AOD task: the oracle, the uniform random policy, the blind ones.
+"""The policy vocabulary of the AOD task, and its baselines.
 
-A policy here is anything with ``act(obs, info) -> int`` and ``reset(seed)``; learned
-policies (:mod:`bilinear_aod.agents`) have the same shape. The oracle reads the true task state
-from the env (it is the upper bound, not a fair player); the random policy ignores the input;
-the image-blind baselines of :mod:`bilinear_aod.envs.blind` (``sweep``, ``open-loop``,
-``open-loop-rot``) are fitted on the seen scenes and know only the start view and the step.
+:class:`Policy` is what every player is, wherever it plays (the Gymnasium env under
+:func:`bilinear_aod.evaluate.evaluate`, or the policy node over the graph): ``reset(seed)``
+per episode, ``act(obs, info) -> int`` per step. ``info`` has at least the env's ``scene_id``,
+``view_index``, ``targets`` and ``step``. The players:
+
+- :class:`QPolicy`, a trained Q-network, greedy (its Q-values in :attr:`QPolicy.last_q`);
+- :class:`OraclePolicy` reads the true task state (it is the upper bound, not a fair player);
+- :class:`RandomPolicy` ignores the input;
+- the image-blind baselines of :mod:`bilinear_aod.envs.blind` (``sweep``, ``open-loop``,
+  ``open-loop-rot``) are fitted on the seen scenes and know only the start view and the step;
+- :class:`EpsilonPolicy` wraps any of them with epsilon noise.
+
+A policy that never looks at the observation says so (``needs_observation = False``), so that
+the node does not build one for it.
 """
 
 from __future__ import annotations
@@ -19,12 +28,21 @@ from bilinear_aod.envs.blind import BlindPolicy, fit_blind
 from bilinear_aod.names import BASELINE_NAMES, BLIND_KINDS
 from bilinear_aod.task import SceneTask
 
-__all__ = ['OraclePolicy', 'Policy', 'QPolicy', 'RandomPolicy', 'make_baseline']
+__all__ = [
+    'EpsilonPolicy',
+    'OraclePolicy',
+    'Policy',
+    'QPolicy',
+    'RandomPolicy',
+    'TaskState',
+    'make_baseline',
+    'needs_observation',
+]
 
 
 @runtime_checkable
 class Policy(Protocol):
-    """What evaluation needs of a policy."""
+    """What evaluation and the policy node need of a policy."""
 
     name: str
 
@@ -41,23 +59,47 @@ class Policy(Protocol):
         ...
 
 
+def needs_observation(policy: Policy) -> bool:
+    """Whether a policy looks at its observation (a learned one does, the baselines do not).
+
+    :param policy: the policy.
+    :return: its ``needs_observation``, ``True`` where it does not say.
+    """
+    return bool(getattr(policy, 'needs_observation', True))
+
+
+class TaskState(Protocol):
+    """Where the true state of a running episode is read: the env, or the policy node."""
+
+    @property
+    def current_task(self) -> SceneTask | None:
+        """The task of the running episode."""
+        ...
+
+    @property
+    def state(self) -> tuple[int, int]:
+        """``(view index, found bit mask)`` of the running episode."""
+        ...
+
+
 class OraclePolicy:
     """Moves along a shortest path to success (knows every view's detection in advance)."""
 
     name = 'oracle'
+    needs_observation = False
 
-    def __init__(self, env: AODEnv) -> None:
-        """Bind to the env whose state it reads.
+    def __init__(self, env: TaskState) -> None:
+        """Bind to what it reads the true state from.
 
-        :param env: the env.
+        :param env: the env (or the policy node) running the episode.
         """
         self.env = env
 
     def reset(self, seed: int | None = None) -> None:
         """Nothing to reset."""
 
-    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
-        """The lowest action id on a shortest path from the env's current state."""
+    def act(self, obs: np.ndarray | None, info: dict[str, Any]) -> int:
+        """The lowest action id on a shortest path from the current state."""
         task = self.env.current_task
         if task is None:
             raise RuntimeError('the env has no running episode')
@@ -69,6 +111,7 @@ class RandomPolicy:
     """Uniformly random actions from its own seeded generator."""
 
     name = 'random'
+    needs_observation = False
 
     def __init__(self, n_actions: int, seed: int | None = None) -> None:
         """Create the policy.
@@ -84,7 +127,7 @@ class RandomPolicy:
         if seed is not None:
             self.rng = np.random.default_rng(seed)
 
-    def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
+    def act(self, obs: np.ndarray | None, info: dict[str, Any]) -> int:
         """A uniformly random action."""
         return int(self.rng.integers(self.n_actions))
 
@@ -102,17 +145,59 @@ class QPolicy:
         self.greedy = greedy
         net = getattr(greedy, 'net', None)
         self.name = name or (net.config.kind if net is not None else 'q-network')
+        self.last_q = np.zeros(0, np.float32)
+        """The Q-values behind the last action (the node publishes them)."""
 
     def reset(self, seed: int | None = None) -> None:
         """Nothing to reset: the policy is deterministic."""
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
-        """The greedy action."""
-        return int(self.greedy.act(obs))
+        """The greedy action (lowest index among ties), from one forward pass."""
+        self.last_q = np.asarray(self.greedy.q_values(obs), dtype=np.float32)
+        return int(np.argmax(self.last_q))
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """The Q-values behind it."""
         return np.asarray(self.greedy.q_values(obs))
+
+
+class EpsilonPolicy:
+    """Any policy with epsilon noise: a uniformly random action with probability epsilon.
+
+    The noise has its own generator, seeded from the episode's seed, so that the wrapped policy
+    sees the same seeds as without noise.
+    """
+
+    def __init__(self, base: Policy, epsilon: float, n_actions: int) -> None:
+        """Wrap a policy.
+
+        :param base: the policy.
+        :param epsilon: probability of a random action.
+        :param n_actions: size of the action space.
+        """
+        self.base = base
+        self.epsilon = epsilon
+        self.n_actions = n_actions
+        self.name = f'{base.name}-eps{epsilon:g}'
+        self.needs_observation = needs_observation(base)
+        self._rng = np.random.default_rng(0)
+
+    @property
+    def last_q(self) -> np.ndarray:
+        """The wrapped policy's Q-values behind the last action (none for a baseline)."""
+        return np.asarray(getattr(self.base, 'last_q', np.zeros(0, np.float32)))
+
+    def reset(self, seed: int | None = None) -> None:
+        """Reset the wrapped policy, and seed the noise from the same seed."""
+        self.base.reset(seed)
+        self._rng = np.random.default_rng([0 if seed is None else seed, 0x65707331])
+
+    def act(self, obs: np.ndarray | None, info: dict[str, Any]) -> int:
+        """The wrapped policy's action, or with probability epsilon a random one."""
+        action = self.base.act(obs, info)  # type: ignore[arg-type]
+        if self._rng.random() < self.epsilon:
+            action = int(self._rng.integers(self.n_actions))
+        return int(action)
 
 
 def make_baseline(

@@ -94,6 +94,8 @@ class BlindPlan:
 class BlindPolicy:
     """Plays a :class:`BlindPlan`: knows the start view and its step count, nothing else."""
 
+    needs_observation = False
+
     def __init__(self, plan: BlindPlan) -> None:
         """Wrap a fitted plan.
 

@@ -1,7 +1,9 @@
 """Observations of the AOD task: the image, and for MOP2 the targets' oriented boxes.
 
 One function builds them for the Gymnasium env, the policy node and the offline trainer, so
-that a policy sees the same input wherever it runs.
+that a policy sees the same input wherever it runs: :func:`make_observation`, from the image and
+the boxes; the node and the offline trainer, which have the graph's messages rather than the
+scene, call it through :func:`message_observation`.
 
 The observation is channel-first ``uint8``, ``(C, S, S)`` for image side ``S``: the RGB image
 resized with area interpolation (C = 3); MOP2 adds one channel per target slot holding that
@@ -12,11 +14,14 @@ has been identified (all zeros where the target has no visible pixel).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import cv2
 import numpy as np
 
-__all__ = ['Box', 'box_channel', 'make_observation', 'observation_shape']
+from bilinear_aod.interfaces.messages import box_tuple
+
+__all__ = ['Box', 'box_channel', 'make_observation', 'message_observation', 'observation_shape']
 
 Box = tuple[float, float, float, float, float]
 """An oriented box ``(cx, cy, w, h, angle_deg)`` in source-image pixels (OpenCV)."""
@@ -94,3 +99,34 @@ def make_observation(
         for b, f in zip(boxes, found)
     ]
     return np.concatenate([rgb, np.stack(chans)], axis=0)
+
+
+def message_observation(
+    image: np.ndarray,
+    image_size: int,
+    detection: Any = None,
+    targets: Sequence[int] = (),
+    found: int = 0,
+    n_box_channels: int = 0,
+) -> np.ndarray:
+    """:func:`make_observation` at a view of the graph, the boxes read from its ``Detection``.
+
+    :param image: ``(H, W, 3)`` uint8 RGB (the decoded ``/aod/image``).
+    :param image_size: side of the observation.
+    :param detection: MOP2: the view's ``Detection`` message (``None``: no box visible).
+    :param targets: MOP2: the episode's target ids, one per box channel.
+    :param found: MOP2: bit ``i`` set once target ``i`` has been identified in the episode.
+    :param n_box_channels: MOP2's box channels; 0 for an image-only variant.
+    :return: ``(C, image_size, image_size)`` uint8.
+    """
+    if not n_box_channels:
+        return make_observation(image, image_size)
+    by_id: dict[int, Box] = {}
+    if detection is not None:
+        # the first entry of an id wins, as a list lookup would find it
+        for obj, box in zip(detection.object_ids, detection.boxes):
+            by_id.setdefault(int(obj), box_tuple(box))
+    slots = list(targets)[:n_box_channels]
+    boxes = [by_id.get(slots[i]) if i < len(slots) else None for i in range(n_box_channels)]
+    flags = [bool(found >> i & 1) for i in range(n_box_channels)]
+    return make_observation(image, image_size, boxes, flags)

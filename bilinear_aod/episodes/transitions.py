@@ -31,6 +31,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from bilinear_aod.episodes.reader import BagMessage, BagReader
+from bilinear_aod.evaluate import Rates, rates
 from bilinear_aod.interfaces import NAMESPACE
 from bilinear_aod.interfaces.messages import ABORTED, END, ERROR, START, STEP, image_array
 
@@ -615,9 +616,8 @@ class PolicyStats:
     policy: str
     outcomes: Counter[str] = field(default_factory=Counter)
     """Episodes per :class:`Outcome` value."""
-    path_lengths: list[int] = field(default_factory=list)
-    """Path length of each counted episode."""
-    success_path_lengths: list[int] = field(default_factory=list)
+    counted_episodes: list[tuple[bool, int]] = field(default_factory=list)
+    """``(success, path length)`` of each counted episode."""
 
     @property
     def counted(self) -> int:
@@ -625,31 +625,36 @@ class PolicyStats:
         return self.outcomes[Outcome.SUCCESS] + self.outcomes[Outcome.FAILURE]
 
     @property
+    def rates(self) -> Rates:
+        """SR and APL over the counted episodes (``None`` where there are none)."""
+        return rates(self.counted_episodes)
+
+    @property
     def sr(self) -> float | None:
-        """Success rate over counted episodes, ``None`` where there are none."""
-        return self.outcomes[Outcome.SUCCESS] / self.counted if self.counted else None
+        """Success rate over counted episodes."""
+        return self.rates.sr
 
     @property
     def apl(self) -> float | None:
-        """Average path length of the successful episodes, ``None`` where there are none."""
-        lengths = self.success_path_lengths
-        return sum(lengths) / len(lengths) if lengths else None
+        """Average path length of the successful episodes."""
+        return self.rates.apl
 
     @property
     def apl_all(self) -> float | None:
         """Average path length over every counted episode (failures at their full length)."""
-        return sum(self.path_lengths) / len(self.path_lengths) if self.path_lengths else None
+        return self.rates.apl_all
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
+        figures = self.rates
         return {
             'policy': self.policy,
             'episodes': sum(self.outcomes.values()),
             'counted': self.counted,
             'outcomes': {o.value: self.outcomes[o] for o in Outcome},
-            'sr': self.sr,
-            'apl': self.apl,
-            'apl_all': self.apl_all,
+            'sr': figures.sr,
+            'apl': figures.apl,
+            'apl_all': figures.apl_all,
         }
 
 
@@ -664,7 +669,5 @@ def episode_stats(episodes: Iterable[Episode]) -> dict[str, PolicyStats]:
         s = stats.setdefault(ep.policy, PolicyStats(ep.policy))
         s.outcomes[ep.outcome.value] += 1
         if ep.counted:
-            s.path_lengths.append(ep.path_length)
-            if ep.success:
-                s.success_path_lengths.append(ep.path_length)
+            s.counted_episodes.append((ep.success, ep.path_length))
     return dict(sorted(stats.items()))

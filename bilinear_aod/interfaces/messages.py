@@ -26,6 +26,7 @@ __all__ = [
     'detection',
     'episode_event',
     'header',
+    'identified_mask',
     'image',
     'image_array',
     'next_view',
@@ -237,6 +238,21 @@ def box_tuple(msg: Any) -> tuple[float, float, float, float, float]:
         float(msg.height),
         float(msg.angle_deg),
     )
+
+
+def identified_mask(msg: Any, targets: Sequence[int]) -> int:
+    """The targets a ``Detection`` flags identified, as a bit mask.
+
+    :param msg: the detection message.
+    :param targets: the episode's target ids.
+    :return: bit ``i`` set where ``targets[i]`` is identified at this view.
+    """
+    order = [int(t) for t in targets]
+    mask = 0
+    for obj, ok in zip(msg.object_ids, msg.identified):
+        if ok and int(obj) in order:
+            mask |= 1 << order.index(int(obj))
+    return mask
 
 
 def detection(

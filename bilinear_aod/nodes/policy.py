@@ -18,9 +18,13 @@ observation is built with :func:`bilinear_aod.envs.observation.make_observation`
 received image (and, for MOP2, the targets' boxes from the detection), exactly as the
 Gymnasium env builds it, so a policy acts the same in the env and in the graph.
 
-Behaviours: ``checkpoint`` (a trained run folder, greedy, its Q-values in every ``NextView``),
-``oracle`` (a shortest path, from the ground truth), ``random`` (uniform, seeded per episode
-as :func:`bilinear_aod.evaluate.evaluate` seeds it), each optionally epsilon-noisy.
+Behaviours are the policies of :mod:`bilinear_aod.envs.baselines`, played as
+:func:`bilinear_aod.evaluate.evaluate` plays them: ``checkpoint`` (a trained run folder,
+:class:`~bilinear_aod.envs.baselines.QPolicy`, its Q-values in every ``NextView``), ``oracle``
+(a shortest path, from the ground truth the node holds), ``random`` (uniform, seeded per
+episode from :func:`~bilinear_aod.evaluate.start_seed`), each optionally epsilon-noisy
+(:class:`~bilinear_aod.envs.baselines.EpsilonPolicy`). The ``all_starts`` schedule is
+:func:`~bilinear_aod.evaluate.start_plans`, the one evaluation runs.
 
 Reliability: a view that does not arrive within ``view_timeout_s`` is requested again once
 (``ViewRequest`` for the same step), then the episode ends with ``ERROR`` and the schedule goes
@@ -40,13 +44,20 @@ import json
 import os
 from pathlib import Path
 import secrets
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
-from bilinear_aod.envs.baselines import RandomPolicy
-from bilinear_aod.envs.observation import make_observation
-from bilinear_aod.evaluate import episode_seed
+from bilinear_aod.envs.baselines import (
+    EpsilonPolicy,
+    OraclePolicy,
+    Policy,
+    QPolicy,
+    RandomPolicy,
+    needs_observation,
+)
+from bilinear_aod.envs.observation import message_observation
+from bilinear_aod.evaluate import EpisodePlan, rates, start_plans, start_seed
 from bilinear_aod.interfaces import messages
 from bilinear_aod.nodes.base import NodeLogic, Ports
 from bilinear_aod.nodes.errors import MissingCheckpointError, SessionLockedError
@@ -59,7 +70,6 @@ __all__ = [
     'BEHAVIOURS',
     'SCHEDULES',
     'SHIPPED_CHECKPOINT',
-    'EpisodePlan',
     'EpisodeResult',
     'PolicyNode',
     'PolicyParams',
@@ -177,17 +187,6 @@ class PolicyParams:
         return Path.home() / '.cache' / 'bilinear_aod' / f'policy-domain{domain}.json'
 
 
-@dataclass(frozen=True)
-class EpisodePlan:
-    """One episode of a schedule."""
-
-    scene_id: str
-    targets: tuple[int, ...]
-    start_view: int
-    seed: int
-    """Seeds the behaviour for this episode (``evaluate``'s ``episode_seed``)."""
-
-
 @dataclass
 class EpisodeResult:
     """How one episode went."""
@@ -228,108 +227,21 @@ def make_schedule(
         if outside:
             raise ValueError(f'scenes {outside} are not in split {params.split!r}: {ids}')
         ids = wanted
-    starts: dict[str, tuple[tuple[int, ...], np.ndarray]] = {}
-    for sid in ids:
-        targets = config.episode_targets(dataset.targets(sid))
-        starts[sid] = (targets, task(sid, targets).start_views())
-    ids = [sid for sid in ids if starts[sid][1].size]
+    tasks = {sid: task(sid, config.episode_targets(dataset.targets(sid))) for sid in ids}
+    ids = [sid for sid in ids if tasks[sid].start_views().size]
     if not ids:
         raise ValueError(f'split {params.split!r} has no scene with a start view')
-    plans: list[EpisodePlan] = []
     if params.schedule == 'all_starts':
-        for sid in ids:
-            targets, views = starts[sid]
-            plans += [
-                EpisodePlan(sid, targets, int(v), episode_seed(params.seed, sid, int(v)))
-                for v in views
-            ]
+        plans = start_plans((tasks[sid] for sid in ids), params.seed)
         return plans[: params.episodes] if params.episodes else plans
     rng = np.random.default_rng(params.seed)
+    plans = []
     for _ in range(params.episodes):
         sid = ids[int(rng.integers(len(ids)))]
-        targets, views = starts[sid]
+        views = tasks[sid].start_views()
         v = int(views[int(rng.integers(views.size))])
-        plans.append(EpisodePlan(sid, targets, v, episode_seed(params.seed, sid, v)))
+        plans.append(EpisodePlan(sid, tasks[sid].targets, v, start_seed(params.seed, sid, v)))
     return plans
-
-
-class _Behaviour(Protocol):
-    name: str
-    needs_image: bool
-
-    def reset(self, seed: int) -> None: ...
-
-    def act(self, obs: np.ndarray | None, task: SceneTask, view: int, found: int) -> Any: ...
-
-
-class _Oracle:
-    name = 'oracle'
-    needs_image = False
-
-    def reset(self, seed: int) -> None:
-        del seed
-
-    def act(
-        self, obs: np.ndarray | None, task: SceneTask, view: int, found: int
-    ) -> tuple[int, np.ndarray]:
-        return task.oracle_action(view, found), np.zeros(0, np.float32)
-
-
-class _Random:
-    name = 'random'
-    needs_image = False
-
-    def __init__(self, n_actions: int) -> None:
-        self._policy = RandomPolicy(n_actions)
-
-    def reset(self, seed: int) -> None:
-        self._policy.reset(seed)
-
-    def act(
-        self, obs: np.ndarray | None, task: SceneTask, view: int, found: int
-    ) -> tuple[int, np.ndarray]:
-        return self._policy.act(np.zeros(0), {}), np.zeros(0, np.float32)
-
-
-class _Greedy:
-    needs_image = True
-
-    def __init__(self, greedy: Any, name: str) -> None:
-        self._greedy = greedy
-        self.name = name
-
-    def reset(self, seed: int) -> None:
-        del seed
-
-    def act(
-        self, obs: np.ndarray | None, task: SceneTask, view: int, found: int
-    ) -> tuple[int, np.ndarray]:
-        assert obs is not None
-        q = np.asarray(self._greedy.q_values(obs), dtype=np.float32)
-        return int(np.argmax(q)), q
-
-
-class _EpsilonNoisy:
-    def __init__(self, base: Any, epsilon: float, n_actions: int) -> None:
-        self._base = base
-        self._epsilon = epsilon
-        self._n = n_actions
-        self._rng = np.random.default_rng(0)
-        self.name = f'{base.name}-eps{epsilon:g}'
-        self.needs_image = base.needs_image
-
-    def reset(self, seed: int) -> None:
-        self._base.reset(seed)
-        # its own stream, so that the base behaviour sees the same seeds as without noise
-        self._rng = np.random.default_rng([seed, 0x65707331])
-
-    def act(
-        self, obs: np.ndarray | None, task: SceneTask, view: int, found: int
-    ) -> tuple[int, np.ndarray]:
-        action, q = self._base.act(obs, task, view, found)
-        if self._rng.random() < self._epsilon:
-            action = int(self._rng.integers(self._n))
-        return action, q
 
 
 @dataclass
@@ -389,13 +301,13 @@ class PolicyNode(NodeLogic):
             detector=_detector(params.threshold),
         )
         self.image_size = image_size
-        inner = getattr(base, '_greedy', None)
+        inner = getattr(base, 'greedy', None)
         self.backend: str | None = getattr(inner, 'backend', None)
         """Where the Q-network's decisions are computed (``onnxruntime`` or ``eager``;
         ``None`` for the oracle and random behaviours)."""
         self.n_box_channels = self.config.n_targets if variant == 'mop2' else 0
-        self.behaviour: _Behaviour = (
-            _EpsilonNoisy(base, params.epsilon, self.config.n_actions) if params.epsilon else base
+        self.behaviour: Policy = (
+            EpsilonPolicy(base, params.epsilon, self.config.n_actions) if params.epsilon else base
         )
         self.policy_name = params.policy_name or self.behaviour.name
         self._tasks: dict[tuple[str, tuple[int, ...]], SceneTask] = {}
@@ -425,16 +337,27 @@ class PolicyNode(NodeLogic):
 
     # -- set-up ------------------------------------------------------------------------------
 
-    def _load_behaviour(self, greedy: Any) -> tuple[str, int, Any]:
+    def _load_behaviour(self, greedy: Any) -> tuple[str, int, Policy]:
         p = self.params
         variant, image_size = p.variant or 'map', p.image_size or 64
         if p.behaviour == 'oracle':
-            return variant, image_size, _Oracle()
+            return variant, image_size, OraclePolicy(self)
         if p.behaviour == 'random':
-            return variant, image_size, _Random(TaskConfig(variant=variant).n_actions)
+            return variant, image_size, RandomPolicy(TaskConfig(variant=variant).n_actions)
         if greedy is None:
             greedy, variant, image_size = _load_checkpoint(p)
-        return variant, image_size, _Greedy(greedy, greedy.net.config.kind)
+        return variant, image_size, QPolicy(greedy, greedy.net.config.kind)
+
+    @property
+    def current_task(self) -> SceneTask | None:
+        """The task of the running episode (what the oracle reads)."""
+        return None if self._run is None else self._run.task
+
+    @property
+    def state(self) -> tuple[int, int]:
+        """``(view index, found bit mask)`` of the running episode."""
+        run = self._run
+        return (0, 0) if run is None else (run.view, run.found)
 
     def _task(self, scene_id: str, targets: tuple[int, ...]) -> SceneTask:
         key = (scene_id, targets)
@@ -647,9 +570,7 @@ class PolicyNode(NodeLogic):
         self.request_latency_s.append(now - run.requested_at)
         step = run.step
         run.view = run.expected
-        for obj, ok in zip(run.detection.object_ids, run.detection.identified):
-            if ok and int(obj) in run.plan.targets:
-                run.found |= 1 << run.plan.targets.index(int(obj))
+        run.found |= messages.identified_mask(run.detection, run.plan.targets)
         cfg = self.config
         success = run.found == run.task.all_found
         if step > 0:
@@ -674,8 +595,15 @@ class PolicyNode(NodeLogic):
             self._start_next()
             return
         self._write_journal(run)
-        obs = self._observation(run) if self.behaviour.needs_image else None
-        action, q = self.behaviour.act(obs, run.task, run.view, run.found)
+        obs = self._observation(run) if needs_observation(self.behaviour) else None
+        info = {
+            'scene_id': run.plan.scene_id,
+            'view_index': run.view,
+            'targets': list(run.plan.targets),
+            'step': step,
+        }
+        action = self.behaviour.act(obs, info)  # type: ignore[arg-type]
+        q = np.asarray(getattr(self.behaviour, 'last_q', np.zeros(0, np.float32)))
         act = cfg.actions[int(action)]
         target = run.task.move(run.view, int(action))
         run.actions.append(int(action))
@@ -704,17 +632,14 @@ class PolicyNode(NodeLogic):
         )
 
     def _observation(self, run: _Running) -> np.ndarray:
-        pixels = messages.image_array(run.image)
-        if not self.n_box_channels:
-            return make_observation(pixels, self.image_size)
-        det = run.detection
-        by_id = {int(o): messages.box_tuple(b) for o, b in zip(det.object_ids, det.boxes)}
-        targets = run.plan.targets
-        boxes = [
-            by_id.get(targets[i]) if i < len(targets) else None for i in range(self.n_box_channels)
-        ]
-        found = [bool(run.found >> i & 1) for i in range(self.n_box_channels)]
-        return make_observation(pixels, self.image_size, boxes, found)
+        return message_observation(
+            messages.image_array(run.image),
+            self.image_size,
+            run.detection,
+            run.plan.targets,
+            run.found,
+            self.n_box_channels,
+        )
 
     def _end_abnormally(self, event: int, message: str) -> None:
         run = self._run
@@ -750,7 +675,7 @@ class PolicyNode(NodeLogic):
         :return: a JSON-ready dict.
         """
         counted = [r for r in self.results if r.outcome in ('success', 'failure')]
-        wins = [r.path_length for r in counted if r.success]
+        figures = rates((r.success, r.path_length) for r in counted)
         outcomes = {k: sum(r.outcome == k for r in self.results) for k in _OUTCOMES}
         return {
             'policy': self.policy_name,
@@ -762,9 +687,9 @@ class PolicyNode(NodeLogic):
             'scheduled': len(self.schedule),
             'counted': len(counted),
             'outcomes': outcomes,
-            'sr': len(wins) / len(counted) if counted else None,
-            'apl': float(np.mean(wins)) if wins else None,
-            'apl_all': float(np.mean([r.path_length for r in counted])) if counted else None,
+            'sr': figures.sr,
+            'apl': figures.apl,
+            'apl_all': figures.apl_all,
             'latency_s': {
                 'request_to_view': _percentiles(self.request_latency_s),
                 'step_cycle': _percentiles(self.cycle_s),
