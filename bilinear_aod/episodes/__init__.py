@@ -10,7 +10,7 @@
   (s, a, r, s', terminated, truncated) transitions from the graph's topics.
 """
 
-from bilinear_aod.episodes.check import CheckReport, Problem, SalvageResult, check_bag, salvage_bag
+from bilinear_aod.episodes.check import check_bag
 from bilinear_aod.episodes.errors import (
     BagDamageWarning,
     BagDecodeWarning,
@@ -24,6 +24,8 @@ from bilinear_aod.episodes.errors import (
 )
 from bilinear_aod.episodes.metadata import BagMetadata, OfferedQos, TopicInfo, read_metadata
 from bilinear_aod.episodes.reader import BagMessage, BagReader
+from bilinear_aod.episodes.report import CheckReport, Problem
+from bilinear_aod.episodes.salvage import SalvageResult, salvage_bag
 from bilinear_aod.episodes.transitions import (
     Episode,
     EpisodeAssembler,

@@ -35,6 +35,7 @@ from bilinear_aod.episodes.errors import (
     SchemaMismatchError,
 )
 from bilinear_aod.episodes.metadata import BagMetadata, OfferedQos, TopicInfo, parse_qos_profiles
+from bilinear_aod.episodes.scan import scan_file
 from bilinear_aod.episodes.schema import (
     foreign_typestore,
     is_ours,
@@ -125,8 +126,6 @@ def _index_from_summary(number: int, path: Path, f: IO[bytes], size: int) -> _Fi
 
 
 def _index_by_scanning(number: int, path: Path) -> _FileIndex:
-    from bilinear_aod.episodes.check import scan_file
-
     report = scan_file(path)
     if not report.profile and not report.chunks:
         raise NotABagError(path, '; '.join(p.text for p in report.problems) or 'unreadable')
