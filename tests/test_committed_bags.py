@@ -22,8 +22,7 @@ from bilinear_aod.episodes import (
     iter_transitions,
     read_metadata,
 )
-from bilinear_aod.nodes import BagSceneSource
-from bilinear_aod.nodes.sources import SceneBagDataset
+from bilinear_aod.episodes.scene_bag import BagSceneSource, SceneBagDataset
 
 BAGS = Path(__file__).resolve().parent.parent / 'bags'
 SCENES = BAGS / 'synth3_scenes'

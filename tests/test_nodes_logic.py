@@ -9,13 +9,12 @@ import pytest
 
 from bilinear_aod.detection import DetectorStub
 from bilinear_aod.episodes import BagReader, check_bag
+from bilinear_aod.episodes.scene_bag import BagSceneSource, write_scene_bag
 from bilinear_aod.interfaces import TOPICS, typestore
 from bilinear_aod.interfaces import messages as m
 from bilinear_aod.interfaces.codec import encode
 from bilinear_aod.nodes import (
     NODES,
-    BagSceneSource,
-    BopSceneSource,
     DetectorNode,
     DetectorParams,
     EpisodeRecorder,
@@ -31,7 +30,7 @@ from bilinear_aod.nodes import (
     param_specs,
     parse_assignments,
 )
-from bilinear_aod.nodes.sources import write_scene_bag
+from bilinear_aod.scenes.source import BopSceneSource
 
 T = typestore().types
 

@@ -15,7 +15,6 @@ from bilinear_aod.evaluate import evaluate
 from bilinear_aod.graph.local import LocalGraph
 from bilinear_aod.interfaces import messages as m
 from bilinear_aod.nodes import (
-    BopSceneSource,
     DetectorNode,
     DetectorParams,
     EpisodeRecorder,
@@ -28,6 +27,7 @@ from bilinear_aod.nodes import (
     ViewpointServerParams,
 )
 from bilinear_aod.scenes.dataset import Dataset
+from bilinear_aod.scenes.source import BopSceneSource
 
 
 @pytest.fixture(scope='module')

@@ -25,24 +25,24 @@ from bilinear_aod.detection import DetectorConfig, DetectorStub
 from bilinear_aod.envs import make_aod_env
 from bilinear_aod.envs.baselines import QPolicy, make_baseline
 from bilinear_aod.episodes import check_bag, iter_episodes
-from bilinear_aod.evaluate import EvalResult, evaluate
-from bilinear_aod.nodes import (
+from bilinear_aod.episodes.scene_bag import (
     BagSceneSource,
-    BopSceneSource,
-    DetectorNode,
-    DetectorParams,
-    PolicyNode,
-    PolicyParams,
-    RecordingPorts,
-)
-from bilinear_aod.nodes.sources import (
     SceneBagDataset,
     SceneBagError,
     mask_from_rle,
     rle_from_mask,
     write_scene_bag,
 )
+from bilinear_aod.evaluate import EvalResult, evaluate
+from bilinear_aod.nodes import (
+    DetectorNode,
+    DetectorParams,
+    PolicyNode,
+    PolicyParams,
+    RecordingPorts,
+)
 from bilinear_aod.scenes import load_dataset
+from bilinear_aod.scenes.source import BopSceneSource
 from bilinear_aod.task import SceneTask
 
 

@@ -278,8 +278,9 @@ def _fmt_sr(entry: dict[str, Any] | None) -> str:
 def _to_bag(args: argparse.Namespace) -> int:
     from bilinear_aod.cli import CliError
     from bilinear_aod.episodes import check_bag
-    from bilinear_aod.nodes.sources import BopSceneSource, write_scene_bag
+    from bilinear_aod.episodes.scene_bag import write_scene_bag
     from bilinear_aod.scenes.dataset import load_dataset
+    from bilinear_aod.scenes.source import BopSceneSource
 
     if args.out.exists():
         raise CliError(f'{args.out} exists; choose another --out')

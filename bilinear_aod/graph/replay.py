@@ -247,8 +247,8 @@ def replay(
     :raises SceneBagError: for a scene bag without ground truth.
     """
     from bilinear_aod.episodes import check_bag, episode_stats, iter_episodes
+    from bilinear_aod.episodes.scene_bag import SceneBagDataset
     from bilinear_aod.evaluate import EvalResult
-    from bilinear_aod.nodes.sources import SceneBagDataset
 
     tell = _say(quiet)
     ckpt = _checkpoint_path(behaviour, checkpoint)

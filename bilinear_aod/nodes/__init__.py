@@ -1,7 +1,7 @@
 """The logic of the graph's four nodes, with no middleware in it.
 
 - :class:`ViewpointServer` -- serves the requested view of a scene (``/aod/image`` +
-  ``/aod/viewpoint``) from a :class:`~bilinear_aod.nodes.sources.SceneSource`;
+  ``/aod/viewpoint``) from a :class:`~bilinear_aod.scenes.source.SceneSource`;
 - :class:`DetectorNode` -- scores every annotated object of each served view
   (``/aod/detection``) with the detector stub;
 - :class:`PolicyNode` -- runs a schedule of episodes and turns each view into a move
@@ -35,14 +35,11 @@ from bilinear_aod.nodes.params import (
 )
 from bilinear_aod.nodes.policy import SHIPPED_CHECKPOINT, PolicyNode, PolicyParams
 from bilinear_aod.nodes.recorder import EpisodeRecorder, RecorderParams
-from bilinear_aod.nodes.sources import BagSceneSource, BopSceneSource, SceneSource
 from bilinear_aod.nodes.viewpoint_server import ViewpointServer, ViewpointServerParams
 
 __all__ = [
     'NODES',
     'SHIPPED_CHECKPOINT',
-    'BagSceneSource',
-    'BopSceneSource',
     'DetectorNode',
     'DetectorParams',
     'EpisodeRecorder',
@@ -56,7 +53,6 @@ __all__ = [
     'Ports',
     'RecorderParams',
     'RecordingPorts',
-    'SceneSource',
     'SessionLockedError',
     'ViewpointServer',
     'ViewpointServerParams',

@@ -17,8 +17,9 @@ from typing import Any
 from bilinear_aod.detection import DetectorConfig, DetectorStub
 from bilinear_aod.interfaces import messages
 from bilinear_aod.nodes.base import NodeLogic, Ports
-from bilinear_aod.nodes.sources import BopSceneSource, UnknownViewError, check_source, open_dataset
+from bilinear_aod.nodes.sources import check_source, open_dataset
 from bilinear_aod.paths import default_data_dir
+from bilinear_aod.scenes.source import BopSceneSource, UnknownViewError
 
 __all__ = ['DetectorNode', 'DetectorParams']
 

@@ -20,8 +20,9 @@ from typing import Any
 
 from bilinear_aod.interfaces import messages
 from bilinear_aod.nodes.base import NodeLogic, Ports
-from bilinear_aod.nodes.sources import SceneSource, UnknownViewError, open_source
+from bilinear_aod.nodes.sources import open_source
 from bilinear_aod.paths import default_data_dir
+from bilinear_aod.scenes.source import SceneSource, UnknownViewError
 
 __all__ = ['ViewpointServer', 'ViewpointServerParams']
 
