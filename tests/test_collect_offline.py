@@ -26,7 +26,7 @@ from bilinear_aod.envs import make_aod_env
 from bilinear_aod.envs.baselines import QPolicy, make_baseline
 from bilinear_aod.episodes import iter_episodes
 from bilinear_aod.evaluate import evaluate
-from bilinear_aod.graph.replay import collect
+from bilinear_aod.runs.graph_runs import collect
 
 EPISODES = 300
 """Episodes per behaviour bag."""

@@ -63,7 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from bilinear_aod.graph.replay import GraphRunError, collect
+    from bilinear_aod.runs.graph_runs import collect
 
     if args.episodes < 1:
         raise CliError('--episodes must be >= 1')
@@ -81,25 +81,22 @@ def _run(args: argparse.Namespace) -> int:
     elif not args.scene_bag.exists():
         raise CliError(f'no scene bag at {args.scene_bag}')
 
-    try:
-        result = until_sigterm(
-            lambda: collect(
-                behaviour=args.behaviour,
-                episodes=args.episodes,
-                data=data,
-                scene_bag=args.scene_bag,
-                checkpoint=args.checkpoint,
-                epsilon=args.epsilon,
-                split=args.split,
-                scenes=tuple(args.scenes),
-                variant=args.variant,
-                seed=args.seed,
-                out=args.out,
-                quiet=args.json,
-            )
+    result = until_sigterm(
+        lambda: collect(
+            behaviour=args.behaviour,
+            episodes=args.episodes,
+            data=data,
+            scene_bag=args.scene_bag,
+            checkpoint=args.checkpoint,
+            epsilon=args.epsilon,
+            split=args.split,
+            scenes=tuple(args.scenes),
+            variant=args.variant,
+            seed=args.seed,
+            out=args.out,
+            quiet=args.json,
         )
-    except GraphRunError as exc:
-        raise CliError(str(exc)) from None
+    )
     if result is None:
         return SIGTERM_STATUS
     if args.json:

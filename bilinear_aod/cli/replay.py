@@ -97,7 +97,7 @@ def _print(result: dict[str, Any]) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from bilinear_aod.graph.replay import GraphRunError, replay
+    from bilinear_aod.runs.graph_runs import replay
 
     if args.episodes < 0:
         raise CliError('--episodes must be >= 0')
@@ -108,24 +108,21 @@ def _run(args: argparse.Namespace) -> int:
     if args.checkpoint is not None and args.behaviour != 'checkpoint':
         raise CliError(f'--checkpoint is for --behaviour checkpoint, not {args.behaviour}')
 
-    try:
-        result = until_sigterm(
-            lambda: replay(
-                args.bag,
-                behaviour=args.behaviour,
-                checkpoint=args.checkpoint,
-                epsilon=args.epsilon,
-                seed=args.seed,
-                split=args.split,
-                scenes=tuple(args.scenes),
-                episodes=args.episodes,
-                out=args.out,
-                compare=not args.no_compare,
-                quiet=args.json,
-            )
+    result = until_sigterm(
+        lambda: replay(
+            args.bag,
+            behaviour=args.behaviour,
+            checkpoint=args.checkpoint,
+            epsilon=args.epsilon,
+            seed=args.seed,
+            split=args.split,
+            scenes=tuple(args.scenes),
+            episodes=args.episodes,
+            out=args.out,
+            compare=not args.no_compare,
+            quiet=args.json,
         )
-    except GraphRunError as exc:
-        raise CliError(str(exc)) from None
+    )
     if result is None:
         return SIGTERM_STATUS
     if args.json:

@@ -24,7 +24,16 @@ from pathlib import Path
 import time
 from typing import Any
 
+from bilinear_aod.envs import AODEnv
+from bilinear_aod.envs.baselines import QPolicy, make_baseline
+from bilinear_aod.episodes import check_bag, episode_stats, iter_episodes
+from bilinear_aod.episodes.scene_bag import SceneBagDataset
+from bilinear_aod.evaluate import EvalResult, evaluate
 from bilinear_aod.graph.errors import GraphError
+from bilinear_aod.graph.launch import GraphLauncher, free_domain
+from bilinear_aod.nodes.errors import MissingCheckpointError
+from bilinear_aod.nodes.policy import SHIPPED_CHECKPOINT
+from bilinear_aod.task import TaskConfig
 
 __all__ = [
     'GraphRun',
@@ -74,7 +83,6 @@ def new_bag_path(folder: Path, prefix: str) -> Path:
 
 
 def _domain(domain: int | None) -> int:
-    from bilinear_aod.graph.launch import free_domain
 
     if domain is not None:
         return domain
@@ -107,7 +115,6 @@ def run_graph(
     :raises GraphRunError: when the bag exists or a node exits with an error.
     :raises KeyboardInterrupt: on Ctrl-C (every process stopped first).
     """
-    from bilinear_aod.graph.launch import GraphLauncher
 
     tell = say or (lambda _text: None)
     if bag.exists():
@@ -161,8 +168,6 @@ def _say(quiet: bool) -> Callable[[str], None]:
 
 
 def _checkpoint_path(behaviour: str, checkpoint: Path | None) -> Path | None:
-    from bilinear_aod.nodes.errors import MissingCheckpointError
-    from bilinear_aod.nodes.policy import SHIPPED_CHECKPOINT
 
     if behaviour != 'checkpoint':
         return None
@@ -246,9 +251,6 @@ def replay(
     :raises GraphRunError: for a missing checkpoint or a failed node.
     :raises SceneBagError: for a scene bag without ground truth.
     """
-    from bilinear_aod.episodes import check_bag, episode_stats, iter_episodes
-    from bilinear_aod.episodes.scene_bag import SceneBagDataset
-    from bilinear_aod.evaluate import EvalResult
 
     tell = _say(quiet)
     ckpt = _checkpoint_path(behaviour, checkpoint)
@@ -319,8 +321,6 @@ def replay(
 
 
 def _env(truth: Any, ids: Sequence[str], variant: str, image_size: int) -> Any:
-    from bilinear_aod.envs import AODEnv
-    from bilinear_aod.task import TaskConfig
 
     scenes = [truth.scene(s) for s in ids]
     return AODEnv(
@@ -339,8 +339,6 @@ def _in_process(
     seed: int,
     summary: Mapping[str, Any],
 ) -> Any:
-    from bilinear_aod.envs.baselines import QPolicy, make_baseline
-    from bilinear_aod.evaluate import evaluate
 
     variant = str(summary.get('variant') or 'map')
     if behaviour == 'checkpoint':
@@ -367,8 +365,6 @@ def _baselines(
     behaviour: str,
     episodes: int = 0,
 ) -> list[dict[str, Any]]:
-    from bilinear_aod.envs.baselines import make_baseline
-    from bilinear_aod.evaluate import EvalResult, evaluate
 
     env = _env(truth, ids, str(summary.get('variant') or 'map'), 64)
     rows = []
@@ -418,7 +414,6 @@ def collect(
     :return: the report (what ``--json`` prints).
     :raises GraphRunError: for a missing checkpoint, bad settings or a failed node.
     """
-    from bilinear_aod.episodes import check_bag, episode_stats, iter_episodes
 
     if episodes < 1:
         raise GraphRunError(f'episodes must be >= 1, got {episodes}')
