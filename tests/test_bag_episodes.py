@@ -16,9 +16,10 @@ from bilinear_aod.episodes import (
     iter_episodes,
     iter_transitions,
 )
-from bilinear_aod.episodes.synthetic import fake_image, grid_move, write_synthetic_bag
+from bilinear_aod.episodes.synthetic import fake_image, write_synthetic_bag
 from bilinear_aod.interfaces import typestore
 from bilinear_aod.interfaces.messages import image_array
+from bilinear_aod.scenes.grid import DIRECTIONS, GRID
 
 OUTCOMES = ['success', 'failure', 'error', 'success', 'aborted', 'failure', 'success']
 STEPS = [3, 5, 4, 1, 4, 2, 0]
@@ -68,7 +69,7 @@ def test_moves_follow_the_grid(recorded) -> None:
     _, truth = recorded
     for t in truth:
         for k, action in enumerate(t.actions):
-            assert grid_move(t.view_indices[k], action) == t.view_indices[k + 1]
+            assert GRID.move(t.view_indices[k], DIRECTIONS[action]) == t.view_indices[k + 1]
 
 
 def test_error_and_aborted_episodes_are_neither_counted_nor_trained(recorded) -> None:

@@ -19,32 +19,10 @@ from typing import Any
 import numpy as np
 
 from bilinear_aod.episodes.writer import BagWriter
-from bilinear_aod.interfaces import NAMESPACE, typestore
+from bilinear_aod.interfaces import NAMESPACE, messages
+from bilinear_aod.scenes.grid import AZIMUTH_STEP_DEG, DIRECTIONS, ELEVATIONS_DEG, GRID
 
-__all__ = ['SyntheticEpisode', 'grid_move', 'synthetic_episode', 'write_synthetic_bag']
-
-ROWS, COLS = 7, 18
-_TYPES = 'bilinear_aod_interfaces/msg/'
-
-
-def grid_move(index: int, direction: int, step_size: int = 1) -> int:
-    """The view a move lands on: left/right wrap around, up/down stop at the edge rows.
-
-    :param index: ``row * 18 + col``.
-    :param direction: 0 left, 1 right, 2 up, 3 down.
-    :param step_size: cells to move.
-    :return: the new index.
-    """
-    row, col = divmod(index, COLS)
-    if direction == 0:
-        col = (col - step_size) % COLS
-    elif direction == 1:
-        col = (col + step_size) % COLS
-    elif direction == 2:
-        row = min(ROWS - 1, row + step_size)
-    else:
-        row = max(0, row - step_size)
-    return row * COLS + col
+__all__ = ['SyntheticEpisode', 'synthetic_episode', 'write_synthetic_bag']
 
 
 @dataclass
@@ -63,16 +41,6 @@ class SyntheticEpisode:
     rewards: list[float] = field(default_factory=list)
     messages: list[tuple[str, Any, int]] = field(default_factory=list)
     """(topic, message, log time) in publication order."""
-
-
-def _time(ns: int) -> Any:
-    return typestore().types['builtin_interfaces/msg/Time'](
-        sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000
-    )
-
-
-def _header(ns: int, frame: str = '') -> Any:
-    return typestore().types['std_msgs/msg/Header'](stamp=_time(ns), frame_id=frame)
 
 
 def fake_image(view_index: int, step: int, number: int, size: tuple[int, int]) -> np.ndarray:
@@ -114,8 +82,6 @@ def synthetic_episode(
     :param dt_ns: log time between consecutive messages.
     :return: the episode's truth and messages.
     """
-    T = typestore().types
-    ev = T[_TYPES + 'EpisodeEvent']
     ep = SyntheticEpisode(f'ep{number}', number, scene_id, tuple(target_ids), policy, outcome)
     t = t0_ns
     targets = list(target_ids)
@@ -126,86 +92,66 @@ def synthetic_episode(
         t += dt_ns
 
     def event(kind: int, step: int, view: int, **kw: Any) -> Any:
-        fields: dict[str, Any] = {
-            'header': _header(t),
-            'episode_id': ep.episode_id,
-            'event': kind,
-            'scene_id': scene_id,
-            'target_ids': np.array(targets, np.uint16),
-            'step': step,
-            'view_index': view,
-            'action_id': 0,
-            'reward': 0.0,
-            'identified': np.zeros(len(targets), bool),
-            'success': False,
-            'path_length': 0,
-            'policy': policy,
-            'message': '',
-        }
-        fields.update(kw)
-        return ev(**fields)
+        return messages.episode_event(
+            t,
+            kind,
+            episode_id=ep.episode_id,
+            scene_id=scene_id,
+            target_ids=targets,
+            step=step,
+            view_index=view,
+            policy=policy,
+            **kw,
+        )
 
     def serve(step: int, view: int, final_hit: bool) -> None:
         stamp = t
-        row, col = divmod(view, COLS)
-        image = fake_image(view, step, number, image_size)
+        row, col = GRID.cell(view)
         emit(
-            f'{NAMESPACE}/image',
-            T['sensor_msgs/msg/Image'](
-                header=_header(stamp, 'camera'),
-                height=image_size[0],
-                width=image_size[1],
-                encoding='rgb8',
-                is_bigendian=0,
-                step=image_size[1] * 3,
-                data=image.reshape(-1),
-            ),
+            f'{NAMESPACE}/image', messages.image(fake_image(view, step, number, image_size), stamp)
         )
         emit(
             f'{NAMESPACE}/viewpoint',
-            T[_TYPES + 'Viewpoint'](
-                header=_header(stamp, 'camera'),
+            messages.viewpoint(
+                stamp,
                 episode_id=ep.episode_id,
                 step=step,
                 scene_id=scene_id,
                 index=view,
-                elevation_deg=15.0 + 10.0 * row,
-                azimuth_deg=20.0 * col,
-                image_id=row * 72 + col * 4,
+                elevation_deg=ELEVATIONS_DEG[row],
+                azimuth_deg=AZIMUTH_STEP_DEG * col,
+                image_id=row * 72 + col * 4,  # every fourth of T-LESS's 72 azimuths
             ),
-        )
-        box = T[_TYPES + 'OrientedBox'](
-            center_x=10.0, center_y=12.0, width=5.0, height=6.0, angle_deg=0.0
         )
         score = 0.95 if final_hit else 0.3
         emit(
             f'{NAMESPACE}/detection',
-            T[_TYPES + 'Detection'](
-                header=_header(stamp, 'camera'),
+            messages.detection(
+                stamp,
                 episode_id=ep.episode_id,
                 step=step,
                 scene_id=scene_id,
                 view_index=view,
-                object_ids=np.array(targets, np.uint16),
+                object_ids=targets,
                 scores=np.full(len(targets), score, np.float32),
                 identified=np.full(len(targets), final_hit, bool),
-                boxes=[box] * len(targets),
+                boxes=[(10.0, 12.0, 5.0, 6.0, 0.0)] * len(targets),
                 threshold=0.9,
             ),
         )
 
-    view = rng.randrange(ROWS * COLS)
+    view = rng.randrange(GRID.n_views)
     ep.view_indices.append(view)
-    emit(f'{NAMESPACE}/episode', event(0, 0, view))
+    emit(f'{NAMESPACE}/episode', event(messages.START, 0, view))
     n = steps if outcome in ('success', 'failure') else steps // 2
     serve(0, view, outcome == 'success' and n == 0)
     for k in range(1, n + 1):
         direction = rng.randrange(4)
-        nxt = grid_move(view, direction)
+        nxt = GRID.move(view, DIRECTIONS[direction])
         emit(
             f'{NAMESPACE}/next_view',
-            T[_TYPES + 'NextView'](
-                header=_header(t),
+            messages.next_view(
+                t,
                 episode_id=ep.episode_id,
                 step=k,
                 scene_id=scene_id,
@@ -224,7 +170,7 @@ def synthetic_episode(
         emit(
             f'{NAMESPACE}/episode',
             event(
-                1,
+                messages.STEP,
                 k,
                 nxt,
                 action_id=direction,
@@ -239,10 +185,10 @@ def synthetic_episode(
     if outcome in ('success', 'failure'):
         emit(
             f'{NAMESPACE}/episode',
-            event(2, n, view, success=outcome == 'success', path_length=n, message=''),
+            event(messages.END, n, view, success=outcome == 'success', path_length=n),
         )
     else:
-        kind = 3 if outcome == 'error' else 4
+        kind = messages.ERROR if outcome == 'error' else messages.ABORTED
         emit(f'{NAMESPACE}/episode', event(kind, n, view, message=f'synthetic {outcome}'))
     return ep
 
