@@ -25,6 +25,7 @@ from tqdm.auto import tqdm
 from bilinear_aod.agents.checkpoint import CHECKPOINT_FILE, save_checkpoint
 from bilinear_aod.agents.dqn import DQNAgent, DQNConfig
 from bilinear_aod.envs.observation import make_observation, message_observation, observation_shape
+from bilinear_aod.episodes import iter_episodes, iter_transitions
 from bilinear_aod.errors import BilinearAodError
 from bilinear_aod.experiments import task_variant
 from bilinear_aod.interfaces.messages import identified_mask
@@ -147,8 +148,6 @@ def train_offline(
         fit the task's action space.
     :raises ValueError: when ``out_dir`` already holds a run.
     """
-    from bilinear_aod.episodes import iter_transitions
-
     cfg = config or OfflineConfig()
     run_dir = Path(out_dir)
     if (run_dir / CHECKPOINT_FILE).exists():
@@ -236,8 +235,6 @@ def train_offline(
 def _episodes_by_policy(
     bags: Sequence[str | Path], policies: tuple[str, ...] | None
 ) -> dict[str, int]:
-    from bilinear_aod.episodes import iter_episodes
-
     counts: dict[str, int] = {}
     for bag in bags:
         for ep in iter_episodes(bag, images=False):

@@ -48,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from bilinear_aod.detection import DetectorConfig
 from bilinear_aod.envs.baselines import (
     EpsilonPolicy,
     OraclePolicy,
@@ -298,7 +299,7 @@ class PolicyNode(NodeLogic):
             max_actions=params.max_actions,
             n_targets=params.n_targets,
             start_views=params.start_views,
-            detector=_detector(params.threshold),
+            detector=DetectorConfig(threshold=params.threshold),
         )
         self.image_size = image_size
         inner = getattr(base, 'greedy', None)
@@ -747,12 +748,6 @@ class PolicyNode(NodeLogic):
 
 
 _OUTCOMES = ('success', 'failure', 'error', 'aborted')
-
-
-def _detector(threshold: float) -> Any:
-    from bilinear_aod.detection import DetectorConfig
-
-    return DetectorConfig(threshold=threshold)
 
 
 def _load_checkpoint(p: PolicyParams) -> tuple[Any, str, int]:
