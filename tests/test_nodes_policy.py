@@ -13,8 +13,8 @@ from bilinear_aod.envs.baselines import make_baseline
 from bilinear_aod.episodes import episode_stats, iter_episodes
 from bilinear_aod.evaluate import evaluate
 from bilinear_aod.graph.local import LocalGraph
+from bilinear_aod.interfaces import messages as m
 from bilinear_aod.nodes import (
-    BopSceneSource,
     DetectorNode,
     DetectorParams,
     EpisodeRecorder,
@@ -26,8 +26,8 @@ from bilinear_aod.nodes import (
     ViewpointServer,
     ViewpointServerParams,
 )
-from bilinear_aod.nodes import messages as m
 from bilinear_aod.scenes.dataset import Dataset
+from bilinear_aod.scenes.source import BopSceneSource
 
 
 @pytest.fixture(scope='module')

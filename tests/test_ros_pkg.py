@@ -18,8 +18,8 @@ import pytest
 import yaml
 
 from bilinear_aod.graph.samples import example_image, example_message
-from bilinear_aod.graph.types import graph_typenames, messages_equal, wire_fields
 from bilinear_aod.interfaces import TOPICS
+from bilinear_aod.interfaces.codec import graph_typenames, messages_equal, wire_fields
 from bilinear_aod.nodes import NODES, build_params, node_key_regex, param_specs
 
 PKG = Path(__file__).resolve().parents[1] / 'ros2_ws' / 'src' / 'bilinear_aod_ros'
@@ -107,9 +107,11 @@ def test_each_node_module_is_a_thin_shell_over_its_logic_class() -> None:
         'node.destroy_node()',
         'rclpy.try_shutdown()',
         'ParameterDescriptor(description=spec.description)',
-        'raw=logic_cls.RAW',
+        'build_node(logic_cls, params, ports)',
+        'wiring.connect(',
     ):
         assert needed in shell
+    assert 'inspect' not in shell  # the shell contract (nodes.base.build_node) says it all
 
 
 def test_config_yaml_holds_valid_parameters_of_every_node() -> None:

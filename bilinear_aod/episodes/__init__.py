@@ -10,7 +10,7 @@
   (s, a, r, s', terminated, truncated) transitions from the graph's topics.
 """
 
-from bilinear_aod.episodes.check import CheckReport, Problem, SalvageResult, check_bag, salvage_bag
+from bilinear_aod.episodes.check import check_bag
 from bilinear_aod.episodes.errors import (
     BagDamageWarning,
     BagDecodeWarning,
@@ -21,10 +21,11 @@ from bilinear_aod.episodes.errors import (
     CorruptBagError,
     NotABagError,
     SchemaMismatchError,
-    UnknownTopicError,
 )
-from bilinear_aod.episodes.metadata import BagMetadata, QosProfile, TopicInfo, read_metadata
+from bilinear_aod.episodes.metadata import BagMetadata, OfferedQos, TopicInfo, read_metadata
 from bilinear_aod.episodes.reader import BagMessage, BagReader
+from bilinear_aod.episodes.report import CheckReport, Problem
+from bilinear_aod.episodes.salvage import SalvageResult, salvage_bag
 from bilinear_aod.episodes.transitions import (
     Episode,
     EpisodeAssembler,
@@ -35,7 +36,6 @@ from bilinear_aod.episodes.transitions import (
     default_observation,
     episode_stats,
     episode_transitions,
-    image_array,
     iter_episodes,
     iter_transitions,
 )
@@ -61,17 +61,15 @@ __all__ = [
     'Outcome',
     'PolicyStats',
     'Problem',
-    'QosProfile',
+    'OfferedQos',
     'SalvageResult',
     'SchemaMismatchError',
     'TopicInfo',
     'Transition',
-    'UnknownTopicError',
     'check_bag',
     'default_observation',
     'episode_stats',
     'episode_transitions',
-    'image_array',
     'iter_episodes',
     'iter_transitions',
     'read_metadata',
