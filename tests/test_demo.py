@@ -152,3 +152,37 @@ def test_a_signal_stops_the_demo_and_every_node(
     from bilinear_aod.episodes import check_bag
 
     assert check_bag(logs.with_name(logs.name.removesuffix('-logs'))).ok  # finished cleanly
+
+
+@pytest.mark.slow
+def test_the_demo_runs_and_records_the_graph_under_another_namespace(
+    tmp_path: Path, synth_root: Path
+) -> None:
+    from bilinear_aod.episodes import BagReader
+
+    done = _demo(
+        tmp_path,
+        '--behaviour',
+        'oracle',
+        '--data',
+        str(synth_root),
+        '--episodes',
+        '6',
+        '--namespace',
+        '/robot1',
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    report = json.loads(done.stdout)
+    assert report['namespace'] == '/robot1' and report['bag_ok']
+    (graph,) = report['graph']
+    assert graph['policy'] == 'oracle' and graph['counted'] == 6 and graph['sr'] == 1.0
+    with BagReader(tmp_path / report['bag']) as reader:
+        topics = set(reader.topics)
+    assert topics and all(t.startswith('/robot1/') for t in topics), topics
+    assert {'/robot1/image', '/robot1/episode', '/robot1/next_view'} <= topics
+
+
+def test_a_malformed_namespace_is_refused_before_anything_starts(tmp_path: Path) -> None:
+    done = _demo(tmp_path, '--namespace', 'robot 1')
+    assert done.returncode == 2
+    assert "'robot 1': expected an absolute ROS namespace" in done.stderr

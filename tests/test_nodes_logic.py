@@ -360,3 +360,24 @@ def test_docs_list_every_parameter_with_its_type_and_default() -> None:
         for spec in param_specs(cls.PARAMS):
             row = f'| `{spec.name}` | {spec.type.__name__} | `{spec.default!r}` |'
             assert row in text, f'docs/nodes.md lacks {cls.NAME}: {row}'
+
+
+@pytest.mark.parametrize('namespace', ['/robot1', '/lab/robot2', '/'])
+def test_recorder_records_the_graph_under_any_namespace(tmp_path: Path, namespace: str) -> None:
+    ports = RecordingPorts(namespace=namespace)
+    rec = EpisodeRecorder(RecorderParams(output=str(tmp_path / 'bag')), ports)
+    handlers = rec.subscriptions()
+    start = m.episode_event(1, m.START, episode_id='e1', scene_id='000001', target_ids=[3])
+    image = m.image(np.zeros((4, 4, 3), np.uint8), 2)
+    handlers['episode'](encode(start, start.__msgtype__))
+    handlers['image'](encode(image, image.__msgtype__))
+    assert rec.open_episodes == {'e1'}
+    rec.close()
+    assert check_bag(tmp_path / 'bag').ok
+    prefix = namespace.rstrip('/')
+    with BagReader(tmp_path / 'bag') as reader:
+        got = [(x.topic, x.typename) for x in reader.messages(raw=True)]
+    assert got == [
+        (f'{prefix}/episode', 'bilinear_aod_interfaces/msg/EpisodeEvent'),
+        (f'{prefix}/image', 'sensor_msgs/msg/Image'),
+    ]

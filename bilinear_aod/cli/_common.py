@@ -128,3 +128,32 @@ def add_compute_args(parser: argparse.ArgumentParser, default_device: str = 'aut
         'weights, loss and optimizer in fp32; auto: bf16 where the GPU or CPU has bf16 matrix '
         'units (AMX, or AVX512-BF16 where it measures faster), else fp32',
     )
+
+
+def _namespace_arg(text: str) -> str:
+    value = text.strip()
+    parts = value.strip('/').split('/') if value.strip('/') else []
+    if not value.startswith('/') or not all(
+        p and (p[0].isalpha() or p[0] == '_') and p.replace('_', 'a').isalnum() for p in parts
+    ):
+        raise argparse.ArgumentTypeError(
+            f'{text!r}: expected an absolute ROS namespace such as /aod or /robot1/aod '
+            '(each part [A-Za-z_][A-Za-z0-9_]*)'
+        )
+    return '/' + '/'.join(parts)
+
+
+def add_namespace_arg(parser: argparse.ArgumentParser) -> None:
+    """Add ``--namespace`` (the namespace the whole graph runs in).
+
+    :param parser: the verb's parser.
+    """
+    from bilinear_aod.interfaces import NAMESPACE
+
+    parser.add_argument(
+        '--namespace',
+        type=_namespace_arg,
+        default=NAMESPACE,
+        help=f'run the four nodes and their topics under this namespace ({NAMESPACE}); the bag '
+        'records the topics as named there, e.g. /robot1/image',
+    )

@@ -6,7 +6,13 @@ import argparse
 from pathlib import Path
 
 from bilinear_aod.cli import CliError
-from bilinear_aod.cli._common import SIGTERM_STATUS, add_json_arg, emit_json, until_sigterm
+from bilinear_aod.cli._common import (
+    SIGTERM_STATUS,
+    add_json_arg,
+    add_namespace_arg,
+    emit_json,
+    until_sigterm,
+)
 from bilinear_aod.paths import DEFAULT_DATA_HELP, default_data_dir
 
 __all__ = ['register']
@@ -58,6 +64,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         '--out', type=Path, default=None, help='the bag to record (default: bags/collect-<time>)'
     )
+    add_namespace_arg(p)
     add_json_arg(p)
     p.set_defaults(func=_run)
 
@@ -95,6 +102,7 @@ def _run(args: argparse.Namespace) -> int:
             seed=args.seed,
             out=args.out,
             quiet=args.json,
+            namespace=args.namespace,
         )
     )
     if result is None:

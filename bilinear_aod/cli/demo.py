@@ -17,7 +17,13 @@ from pathlib import Path
 from typing import Any
 
 from bilinear_aod.cli import CliError
-from bilinear_aod.cli._common import SIGTERM_STATUS, add_json_arg, emit_json, until_sigterm
+from bilinear_aod.cli._common import (
+    SIGTERM_STATUS,
+    add_json_arg,
+    add_namespace_arg,
+    emit_json,
+    until_sigterm,
+)
 from bilinear_aod.paths import DEFAULT_DATA_HELP
 
 __all__ = ['register']
@@ -64,6 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         '--bags', type=Path, default=Path('bags'), help='folder for the bag (default bags/)'
     )
+    add_namespace_arg(p)
     add_json_arg(p)
     p.set_defaults(func=_run)
 
@@ -105,6 +112,7 @@ def _run(args: argparse.Namespace) -> int:
             episodes=args.episodes,
             bags=args.bags,
             quiet=args.json,
+            namespace=args.namespace,
         )
     )
     if result is None:

@@ -15,7 +15,7 @@ from bilinear_aod.cli._common import (
     emit_json,
     jsonable,
 )
-from bilinear_aod.names import BASELINE_NAMES, BLIND_KINDS
+from bilinear_aod.names import AOD_TASKS, BASELINE_NAMES, BLIND_KINDS
 from bilinear_aod.paths import default_data_dir
 
 __all__ = ['register']
@@ -64,10 +64,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run)
 
 
-def _variant_of_task(task: str) -> str | None:
-    return task.split('-', 1)[1] if task.startswith('aod-') else None
-
-
 def _run(args: argparse.Namespace) -> int:
     from bilinear_aod.envs import make_aod_env
     from bilinear_aod.envs.baselines import QPolicy, make_baseline
@@ -83,14 +79,15 @@ def _run(args: argparse.Namespace) -> int:
     if args.checkpoint is not None:
         from bilinear_aod.agents.checkpoint import load_policy, read_run_config
         from bilinear_aod.compute import resolve_compute
+        from bilinear_aod.experiments import task_variant
 
         cfg = read_run_config(args.checkpoint)
-        ck_variant = _variant_of_task(cfg.task)
-        if ck_variant is None:
+        if cfg.task not in AOD_TASKS:
             raise CliError(
                 f'{args.checkpoint} was trained on {cfg.task!r}, not an AOD task; '
                 'evaluate Grid World runs with: bilinear-aod reproduce fig5'
             )
+        ck_variant = task_variant(cfg.task)
         if variant is not None and variant != ck_variant:
             raise CliError(f'{args.checkpoint} is a {ck_variant} policy, not {variant}')
         variant = ck_variant

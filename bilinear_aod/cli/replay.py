@@ -7,7 +7,13 @@ from pathlib import Path
 from typing import Any
 
 from bilinear_aod.cli import CliError
-from bilinear_aod.cli._common import SIGTERM_STATUS, add_json_arg, emit_json, until_sigterm
+from bilinear_aod.cli._common import (
+    SIGTERM_STATUS,
+    add_json_arg,
+    add_namespace_arg,
+    emit_json,
+    until_sigterm,
+)
 
 __all__ = ['register']
 
@@ -64,6 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help='the episode bag to record (default: bags/replay-<time>)',
     )
     p.add_argument('--no-compare', action='store_true', help='skip the in-process evaluation')
+    add_namespace_arg(p)
     add_json_arg(p)
     p.set_defaults(func=_run)
 
@@ -121,6 +128,7 @@ def _run(args: argparse.Namespace) -> int:
             out=args.out,
             compare=not args.no_compare,
             quiet=args.json,
+            namespace=args.namespace,
         )
     )
     if result is None:

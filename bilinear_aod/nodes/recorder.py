@@ -24,6 +24,7 @@ from bilinear_aod.episodes.writer import (
     BagWriter,
 )
 from bilinear_aod.interfaces import NAMESPACE, TOPICS, messages
+from bilinear_aod.interfaces import topic as graph_topic
 from bilinear_aod.interfaces.codec import decode
 from bilinear_aod.nodes.base import NodeLogic, Ports
 
@@ -127,24 +128,28 @@ class EpisodeRecorder(NodeLogic):
         return {name: self._writer_for(name) for name in self.params.topic_names()}
 
     def _writer_for(self, name: str) -> Callable[[Any], None]:
-        topic = f'{self.namespace}/{name}'
+        # the type follows from the relative name, whatever namespace the graph runs in
+        topic, typename = f'{self.namespace}/{name}', graph_topic(name).typename
         if name == 'episode':
             return lambda payload: self.on_episode(payload, topic)
-        return lambda payload: self.write(topic, payload)
+        return lambda payload: self.write(topic, payload, typename)
 
-    def write(self, topic: str, payload: bytes) -> None:
+    def write(self, topic: str, payload: bytes, typename: str | None = None) -> None:
         """Record one payload at the current time.
 
-        :param topic: absolute topic name.
+        :param topic: absolute topic name, in any namespace.
         :param payload: the CDR bytes as received.
+        :param typename: its type; ``None``: the graph's type of ``topic``'s last name.
         """
         if self.bag.finished:
             return
-        self.bag.write(topic, bytes(payload), self.ports.now_ns())
+        if typename is None:
+            typename = graph_topic(topic.rsplit('/', 1)[-1]).typename
+        self.bag.write(topic, bytes(payload), self.ports.now_ns(), typename)
 
     def on_episode(self, payload: bytes, topic: str = NAMESPACE + '/episode') -> None:
         """Record an episode event; flush the bag after a terminal one."""
-        self.write(topic, payload)
+        self.write(topic, payload, messages.EPISODE_EVENT)
         try:
             event = decode(payload, messages.EPISODE_EVENT)
         except Exception as exc:  # noqa: BLE001 - recorded as it came; only bookkeeping lost

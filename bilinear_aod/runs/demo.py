@@ -19,6 +19,7 @@ from bilinear_aod.envs.baselines import make_baseline
 from bilinear_aod.envs.blind import split_tasks
 from bilinear_aod.episodes import check_bag, episode_stats, iter_episodes
 from bilinear_aod.evaluate import EvalResult, evaluate
+from bilinear_aod.interfaces import NAMESPACE
 from bilinear_aod.names import BASELINE_NAMES
 from bilinear_aod.nodes.errors import MissingCheckpointError
 from bilinear_aod.nodes.policy import SHIPPED_CHECKPOINT
@@ -84,8 +85,12 @@ def run_demo(
     episodes: int = 0,
     bags: Path = Path('bags'),
     quiet: bool = False,
+    namespace: str = NAMESPACE,
 ) -> dict[str, Any]:
     """Run the demo and return its report (what ``--json`` prints).
+
+    ``namespace`` puts the whole graph under it (``/robot1``: topics ``/robot1/image``...,
+    recorded as such).
 
     :raises MissingCheckpointError: for a checkpoint run folder that has no checkpoint.
     :raises GraphRunError: for a node that failed.
@@ -110,9 +115,10 @@ def run_demo(
         policy=policy,
         say=lambda text: _say(quiet, text),
         running=f'running {behaviour} on the {split} scenes over four processes ...',
+        namespace=namespace,
     )
     domain, logs, elapsed, own = run.domain, run.logs, run.seconds, run.policy_summary
-    stats = episode_stats(iter_episodes(bag, events_only=True))
+    stats = episode_stats(iter_episodes(bag, events_only=True, namespace=namespace))
     report = check_bag(bag)
     where = 'graph (bag)' + (f', {own["backend"]}' if own.get('backend') else '')
     graph_rows = [{**s.to_dict(), 'split': split, 'where': where} for s in stats.values()]
@@ -122,6 +128,7 @@ def run_demo(
         'behaviour': behaviour,
         'checkpoint': str(ckpt) if behaviour == 'checkpoint' else None,
         'domain': domain,
+        'namespace': namespace,
         'bag': str(bag),
         'logs': str(logs),
         'bag_ok': report.ok,

@@ -31,6 +31,7 @@ from bilinear_aod.episodes.scene_bag import SceneBagDataset
 from bilinear_aod.evaluate import EvalResult, evaluate
 from bilinear_aod.graph.errors import GraphError
 from bilinear_aod.graph.launch import GraphLauncher, free_domain
+from bilinear_aod.interfaces import NAMESPACE
 from bilinear_aod.nodes.errors import MissingCheckpointError
 from bilinear_aod.nodes.policy import SHIPPED_CHECKPOINT
 from bilinear_aod.task import TaskConfig
@@ -99,6 +100,7 @@ def run_graph(
     logs: Path | None = None,
     say: Callable[[str], None] | None = None,
     running: str = '',
+    namespace: str = NAMESPACE,
 ) -> GraphRun:
     """Run the four nodes until the policy's schedule is done; record the bag.
 
@@ -111,6 +113,8 @@ def run_graph(
     :param logs: folder for node logs and parameter files; default ``<bag>-logs``.
     :param say: progress lines go here (``None``: nowhere).
     :param running: the line said once the nodes are started.
+    :param namespace: the graph's namespace: every node and topic under it (``/robot1``:
+        ``/robot1/image``...), recorded as such.
     :return: what was run.
     :raises GraphRunError: when the bag exists or a node exits with an error.
     :raises KeyboardInterrupt: on Ctrl-C (every process stopped first).
@@ -131,7 +135,7 @@ def run_graph(
     }
     tell(f'domain {dom}; bag {bag}; node logs {logs}/')
     started = time.monotonic()
-    with GraphLauncher(dom, logs) as graph:
+    with GraphLauncher(dom, logs, namespace=namespace) as graph:
         graph.start('recorder', {'output': str(bag.resolve())})
         graph.start('viewpoint-server', {k: v for k, v in scenes.items() if k in _SERVER})
         graph.start('detector', dict(scenes))
@@ -228,6 +232,7 @@ def replay(
     compare: bool = True,
     domain: int | None = None,
     quiet: bool = False,
+    namespace: str = NAMESPACE,
 ) -> dict[str, Any]:
     """Evaluate a policy through the four node processes on the scenes of a scene bag.
 
@@ -247,6 +252,7 @@ def replay(
     :param compare: also evaluate in-process on the scene bag's scenes and compare.
     :param domain: the DDS domain (default: ``ROS_DOMAIN_ID`` or a free one).
     :param quiet: no progress output.
+    :param namespace: the graph's namespace (see :func:`run_graph`).
     :return: the report (what ``--json`` prints).
     :raises GraphRunError: for a missing checkpoint or a failed node.
     :raises SceneBagError: for a scene bag without ground truth.
@@ -286,8 +292,9 @@ def replay(
         say=tell,
         running=f'replaying {behaviour} on {len(ids)} scenes of {scene_bag} over four '
         'processes ...',
+        namespace=namespace,
     )
-    got = sorted(iter_episodes(bag, images=False), key=lambda e: e.episode_id)
+    got = sorted(iter_episodes(bag, images=False, namespace=namespace), key=lambda e: e.episode_id)
     stats = episode_stats(got)
     report: dict[str, Any] = {
         'scene_bag': str(scene_bag),
@@ -394,6 +401,7 @@ def collect(
     bags: Path = Path('bags'),
     domain: int | None = None,
     quiet: bool = False,
+    namespace: str = NAMESPACE,
 ) -> dict[str, Any]:
     """Record behaviour episodes through the four node processes (seeded random schedule).
 
@@ -411,6 +419,7 @@ def collect(
     :param bags: the folder of the default ``out``.
     :param domain: the DDS domain.
     :param quiet: no progress output.
+    :param namespace: the graph's namespace (see :func:`run_graph`).
     :return: the report (what ``--json`` prints).
     :raises GraphRunError: for a missing checkpoint, bad settings or a failed node.
     """
@@ -448,8 +457,9 @@ def collect(
         running=f'collecting {episodes} episodes of {behaviour}'
         + (f' (epsilon {epsilon:g})' if epsilon else '')
         + f' on the {split} scenes over four processes ...',
+        namespace=namespace,
     )
-    eps = list(iter_episodes(bag, images=False))
+    eps = list(iter_episodes(bag, images=False, namespace=namespace))
     stats = episode_stats(eps)
     return {
         'behaviour': behaviour,
