@@ -123,29 +123,28 @@ def test_agent_refuses_an_unknown_precision() -> None:
         DQNAgent(DQNConfig(), TINY, (3, 16, 16), 4, precision='auto')
 
 
-@pytest.mark.skipif(not NO_CUDA, reason='this machine has a CUDA device')
-def test_train_cli_says_no_cuda_in_one_line_with_status_2(tmp_path) -> None:
-    proc = subprocess.run(
+def _train_cli(tmp_path, device: str) -> subprocess.CompletedProcess[str]:
+    args = ['train', '--task', 'gridworld10', '--policy', 'linear', '--budget', 'tiny']
+    return subprocess.run(
         [
             sys.executable,
             '-m',
             'bilinear_aod',
-            'train',
-            '--task',
-            'gridworld10',
-            '--policy',
-            'linear',
-            '--budget',
-            'tiny',
+            *args,
             '--out',
             str(tmp_path / 'run'),
             '--device',
-            'cuda',
+            device,
         ],
         capture_output=True,
         text=True,
         timeout=120,
     )
+
+
+@pytest.mark.skipif(not NO_CUDA, reason='this machine has a CUDA device')
+def test_train_cli_says_no_cuda_in_one_line_with_status_2(tmp_path) -> None:
+    proc = _train_cli(tmp_path, 'cuda')
     assert proc.returncode == 2
     assert 'Traceback' not in proc.stderr
     assert 'no CUDA device' in proc.stderr and '--device cpu' in proc.stderr
@@ -153,25 +152,7 @@ def test_train_cli_says_no_cuda_in_one_line_with_status_2(tmp_path) -> None:
 
 
 def test_cli_rejects_a_malformed_device_before_doing_anything(tmp_path) -> None:
-    proc = subprocess.run(
-        [
-            sys.executable,
-            '-m',
-            'bilinear_aod',
-            'train',
-            '--task',
-            'gridworld10',
-            '--policy',
-            'linear',
-            '--out',
-            str(tmp_path / 'run'),
-            '--device',
-            'gpu0',
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    proc = _train_cli(tmp_path, 'gpu0')
     assert proc.returncode == 2
     assert "'gpu0': expected auto, cpu, cuda or cuda:N" in proc.stderr
 
