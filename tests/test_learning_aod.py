@@ -87,5 +87,7 @@ def test_bilinear_dqn_beats_random_on_a_seen_scene(synth_root, tmp_path, precisi
     random = evaluate(env, make_baseline('random', env, 0))
     before = evaluate(env, QPolicy(untrained.greedy_policy()))
     assert learned.sr >= random.sr + 0.15, (learned.sr, random.sr)
-    assert learned.apl < random.apl
+    # APL over all episodes (a failure counts 15): the random policy's APL over its few
+    # successes alone is biased towards the lucky short paths
+    assert learned.apl_all < random.apl_all, (learned.apl_all, random.apl_all)
     assert before.sr <= learned.sr - 0.2, (before.sr, learned.sr)
