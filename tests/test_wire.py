@@ -497,3 +497,36 @@ def test_every_type_from_another_process_arrives_intact(bus: dds.Bus) -> None:
             else:
                 expected = samples.example_message(spec.typename, seed)
             assert codec.messages_equal(msg, expected, spec.typename), (spec.name, seed)
+
+
+def test_what_a_dds_reader_receives_is_rosbags_cdr(bus: dds.Bus) -> None:
+    # Not encode() against rosbags (encode is rosbags' serializer): the payload a second
+    # participant's reader takes off the wire, against rosbags' CDR of the same message.
+    sent = {spec.name: samples.example_message(spec.typename, seed=5) for spec in TOPICS}
+    sent['image'] = samples.example_image(64, 48, seed=6)
+    got: dict[str, list[bytes]] = {name: [] for name in sent}
+    with dds.Bus('peer', domain_id=bus.domain_id, discovery_range='LOCALHOST') as peer:
+        subs = [
+            peer.subscribe(name, lambda payload, n=name: got[n].append(bytes(payload)), raw=True)
+            for name in sent
+        ]
+        pubs = {name: bus.publisher(name) for name in sent}
+        for name, pub in pubs.items():
+            assert pub.wait_for_subscribers(1, 10), name
+        for sub in subs:
+            assert sub.wait_for_publishers(1, 10)
+        for name, msg in sent.items():
+            pubs[name].publish(msg)
+            assert pubs[name].flush(10), name
+        deadline = time.monotonic() + 10
+        while any(not v for v in got.values()) and time.monotonic() < deadline:
+            peer.spin_once(0.2)
+    for name, msg in sent.items():
+        typename = msg.__msgtype__
+        assert got[name], f'nothing arrived on {name}'
+        payload = got[name][0]
+        reference = _rosbags_bytes(msg, typename)
+        # DDS may pad the serialized data to a multiple of 4 (the options bytes say how much)
+        assert payload[:4] == HEADER[:2] + payload[2:4]
+        assert payload[4 : len(reference)] == reference[4:], name
+        assert payload == _padded(reference), name
