@@ -77,6 +77,14 @@ def test_graph_episodes_equal_in_process_evaluation_episode_by_episode(
     _same_episodes(policy.results, want.episodes)
     summary = policy.summary()
     assert summary['sr'] == pytest.approx(want.sr) and summary['apl'] == pytest.approx(want.apl)
+    # the view round trip (image and viewpoint back) is timed apart from the detection's
+    view, full = (
+        summary['latency_s']['request_to_view'],
+        summary['latency_s']['request_to_detection'],
+    )
+    served = sum(len(r.views) for r in want.episodes)
+    assert view['n'] == full['n'] == served
+    assert view['p50'] <= full['p50'] and view['p99'] <= full['p99']
     episodes = list(iter_episodes(tmp_path / 'bag'))
     assert [e.problems for e in episodes] == [[] for _ in episodes]
     assert all(e.trainable for e in episodes)

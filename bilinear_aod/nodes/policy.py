@@ -266,6 +266,7 @@ class _Running:
     retried: bool = False
     requested_at: float = 0.0
     cycle_at: float = 0.0
+    view_timed: bool = False
 
 
 class PolicyNode(NodeLogic):
@@ -319,6 +320,9 @@ class PolicyNode(NodeLogic):
         """Finished episodes, in order."""
         self.request_latency_s: list[float] = []
         """Per served view: request published -> image, viewpoint and detection all here."""
+        self.view_latency_s: list[float] = []
+        """Per served view: request (NextView or ViewRequest) published -> its image and
+        viewpoint both here (the view round trip, without the detector)."""
         self.cycle_s: list[float] = []
         """Per step: NextView (or ViewRequest) published -> the next NextView published."""
         self._journal = params.journal_path()
@@ -520,6 +524,7 @@ class PolicyNode(NodeLogic):
         waiting = run is not None and run.viewpoint is not None and run.image is None
         if waiting and messages.stamp_ns(run.viewpoint) == stamp:
             run.image = msg
+            self._time_view(run)
             self._advance()
             return
         self._images[stamp] = msg
@@ -539,7 +544,13 @@ class PolicyNode(NodeLogic):
             return
         run.viewpoint = msg
         run.image = self._images.pop(messages.stamp_ns(msg), None)
+        self._time_view(run)
         self._advance()
+
+    def _time_view(self, run: _Running) -> None:
+        if run.image is not None and run.viewpoint is not None and not run.view_timed:
+            run.view_timed = True
+            self.view_latency_s.append(self.ports.monotonic() - run.requested_at)
 
     def on_detection(self, msg: Any) -> None:
         """Take the detection of the awaited view."""
@@ -611,7 +622,7 @@ class PolicyNode(NodeLogic):
         run.views.append(target)
         run.step, run.expected = step + 1, target
         run.viewpoint = run.image = run.detection = None
-        run.retried = False
+        run.retried = run.view_timed = False
         if step > 0:
             self.cycle_s.append(now - run.cycle_at)
         run.cycle_at = run.requested_at = now
@@ -692,7 +703,8 @@ class PolicyNode(NodeLogic):
             'apl': figures.apl,
             'apl_all': figures.apl_all,
             'latency_s': {
-                'request_to_view': _percentiles(self.request_latency_s),
+                'request_to_view': _percentiles(self.view_latency_s),
+                'request_to_detection': _percentiles(self.request_latency_s),
                 'step_cycle': _percentiles(self.cycle_s),
             },
             'results': [asdict(r) for r in self.results],
