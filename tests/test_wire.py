@@ -18,6 +18,7 @@ from cyclonedds.builtin import (
     BuiltinDataReader,
     BuiltinTopicDcpsParticipant,
     BuiltinTopicDcpsPublication,
+    BuiltinTopicDcpsSubscription,
 )
 from cyclonedds.core import Policy, Qos
 from cyclonedds.sub import DataReader
@@ -530,3 +531,27 @@ def test_what_a_dds_reader_receives_is_rosbags_cdr(bus: dds.Bus) -> None:
         assert payload[:4] == HEADER[:2] + payload[2:4]
         assert payload[4 : len(reference)] == reference[4:], name
         assert payload == _padded(reference), name
+
+
+def test_a_reader_can_hold_a_deeper_history_than_the_graph_default(
+    bus: dds.Bus, tmp_path: Any
+) -> None:
+    from bilinear_aod.nodes import RecordingPorts, wire
+    from bilinear_aod.nodes.recorder import EpisodeRecorder, RecorderParams
+
+    bus.subscribe('image', lambda _p: None, raw=True, depth=1000)
+    bus.subscribe('viewpoint', lambda _m: None)
+    reader = BuiltinDataReader(bus._participant, BuiltinTopicDcpsSubscription)
+    found: dict[str, Any] = {}
+    deadline = time.monotonic() + 5
+    while len(found) < 2 and time.monotonic() < deadline:
+        for sample in reader.take(N=20):
+            found[sample.topic_name] = sample
+        time.sleep(0.05)
+    assert found['rt/aod/image'].qos[Policy.History] == Policy.History.KeepLast(1000)
+    assert found['rt/aod/viewpoint'].qos[Policy.History] == Policy.History.KeepLast(10)
+    # the recorder asks for that depth through the shell contract
+    assert EpisodeRecorder.SUBSCRIPTION_DEPTH == 1000
+    recorder = EpisodeRecorder(RecorderParams(output=str(tmp_path / 'bag')), RecordingPorts())
+    assert wire(recorder).subscription_depth == 1000
+    recorder.close()

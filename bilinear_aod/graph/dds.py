@@ -29,6 +29,7 @@ that Ctrl-C is seen: Python handles signals only between C calls).
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
+import dataclasses
 from dataclasses import dataclass, field
 import enum
 import logging
@@ -636,6 +637,7 @@ class Bus:
         typename: str | None = None,
         qos: QosProfile | None = None,
         raw: bool = False,
+        depth: int | None = None,
     ) -> Subscription:
         """Create a reader whose samples :meth:`spin` hands to ``callback``.
 
@@ -644,12 +646,16 @@ class Bus:
         :param typename: full type name; looked up in ``TOPICS`` when omitted.
         :param qos: QoS; the bus's per-topic profile or :data:`DEFAULT_QOS` when omitted.
         :param raw: pass the undecoded payload (``bytes``, XCDR1 with header) to ``callback``.
+        :param depth: the reader's history depth instead of the profile's (a node that takes
+            bursts, e.g. the recorder).
         :return: the subscription.
         :raises UnknownTopicError: for a topic outside ``TOPICS`` without ``typename``.
         """
         ros_name = self.resolve(topic)
         typename = _typename_for(topic, self.namespace, typename)
         profile = self._qos_for(ros_name, qos)
+        if depth is not None:
+            profile = dataclasses.replace(profile, depth=depth)
         with self._lock:
             reader = DataReader(
                 self._live(f'subscribe {ros_name}'),

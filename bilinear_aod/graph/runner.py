@@ -100,7 +100,9 @@ class NodeRun:
         self.wiring.connect(self._subscribe, self._advertise)
 
     def _subscribe(self, topic: str, handler: Callable[[Any], None]) -> None:
-        self.subscriptions[topic] = self.bus.subscribe(topic, handler, raw=self.wiring.raw)
+        self.subscriptions[topic] = self.bus.subscribe(
+            topic, handler, raw=self.wiring.raw, depth=self.wiring.subscription_depth
+        )
 
     def _advertise(self, topic: str) -> None:
         self.publishers[topic] = self.bus.publisher(topic)

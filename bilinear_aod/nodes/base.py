@@ -26,7 +26,7 @@ import time
 import traceback
 from typing import Any, ClassVar, Protocol
 
-from bilinear_aod.interfaces import NAMESPACE
+from bilinear_aod.interfaces import NAMESPACE, QOS_DEPTH
 
 __all__ = ['Logger', 'NodeLogic', 'Ports', 'RecordingPorts', 'Wiring', 'build_node', 'wire']
 
@@ -156,6 +156,10 @@ class NodeLogic:
     """Relative names of the topics it publishes."""
     RAW: ClassVar[bool] = False
     """Whether its handlers take the CDR bytes instead of decoded messages."""
+    SUBSCRIPTION_DEPTH: ClassVar[int] = QOS_DEPTH
+    """History depth of its readers (the graph's default, 10, unless a node needs more: a
+    reliable reader's history is where samples wait for the node to take them, and the
+    oldest is overwritten when it is full)."""
     tick_period_s: float = 0.5
     """How often the shell should call :meth:`tick`, seconds."""
 
@@ -204,6 +208,8 @@ class Wiring:
     """Relative names of the topics it publishes."""
     raw: bool
     """Whether the handlers take the CDR bytes instead of decoded messages."""
+    subscription_depth: int
+    """History depth of the node's readers (:attr:`NodeLogic.SUBSCRIPTION_DEPTH`)."""
     exit_when_done: bool
     """Whether the transport stops once :attr:`NodeLogic.finished` (the parameter of the same
     name; ``False`` for a node that has none)."""
@@ -254,6 +260,7 @@ def wire(node: NodeLogic, *, guard: bool = True) -> Wiring:
         handlers=handlers,
         publishes=tuple(node.PUBLISHES),
         raw=node.RAW,
+        subscription_depth=int(node.SUBSCRIPTION_DEPTH),
         exit_when_done=bool(getattr(node.params, 'exit_when_done', False)),
     )
 

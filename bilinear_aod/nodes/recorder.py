@@ -95,6 +95,10 @@ class EpisodeRecorder(NodeLogic):
     PARAMS = RecorderParams
     PUBLISHES = ()
     RAW = True
+    SUBSCRIPTION_DEPTH = 1000
+    """Its readers hold up to 1,000 samples per topic while it writes: a burst (1,000 images
+    a second) or a slow chunk write must not overwrite what it has not taken yet (at depth 10
+    it lost 1 image of 3,000 in a loaded CI run)."""
     tick_period_s = 1.0
 
     def __init__(self, params: RecorderParams, ports: Ports) -> None:

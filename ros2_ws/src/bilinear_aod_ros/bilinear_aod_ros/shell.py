@@ -68,7 +68,8 @@ class LogicNode(Node):
         typename = topic_spec(name).typename
         raw = self.wiring.raw
         callback = handler if raw else (lambda msg: handler(from_ros(msg, typename)))
-        self.create_subscription(ros_class(typename), name, callback, QOS_DEPTH, raw=raw)
+        depth = self.wiring.subscription_depth
+        self.create_subscription(ros_class(typename), name, callback, depth, raw=raw)
 
     def _advertise(self, name):
         self._publishers_by_topic[name] = self.create_publisher(
