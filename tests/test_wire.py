@@ -311,16 +311,22 @@ def bus() -> Iterator[dds.Bus]:
         yield b
 
 
-def test_endpoints_carry_ros_names_qos_and_type_hash(bus: dds.Bus) -> None:
-    bus.publisher('image')
-    bus.publisher('next_view', qos=QosProfile(depth=3, transient_local=True))
-    reader = BuiltinDataReader(bus._participant, BuiltinTopicDcpsPublication)
+def _endpoints(bus: dds.Bus, builtin: Any, count: int) -> dict[str, Any]:
+    """Discovered writers or readers (``builtin``) by DDS topic name, once ``count`` are seen."""
+    reader = BuiltinDataReader(bus._participant, builtin)
     found: dict[str, Any] = {}
     deadline = time.monotonic() + 5
-    while len(found) < 3 and time.monotonic() < deadline:
+    while len(found) < count and time.monotonic() < deadline:
         for sample in reader.take(N=20):
             found[sample.topic_name] = sample
         time.sleep(0.05)
+    return found
+
+
+def test_endpoints_carry_ros_names_qos_and_type_hash(bus: dds.Bus) -> None:
+    bus.publisher('image')
+    bus.publisher('next_view', qos=QosProfile(depth=3, transient_local=True))
+    found = _endpoints(bus, BuiltinTopicDcpsPublication, 3)
     image = found['rt/aod/image']
     assert image.type_name == 'sensor_msgs::msg::dds_::Image_'
     assert image.qos[Policy.Reliability].__class__ is Policy.Reliability.Reliable
@@ -541,13 +547,7 @@ def test_a_reader_can_hold_a_deeper_history_than_the_graph_default(
 
     bus.subscribe('image', lambda _p: None, raw=True, depth=1000)
     bus.subscribe('viewpoint', lambda _m: None)
-    reader = BuiltinDataReader(bus._participant, BuiltinTopicDcpsSubscription)
-    found: dict[str, Any] = {}
-    deadline = time.monotonic() + 5
-    while len(found) < 2 and time.monotonic() < deadline:
-        for sample in reader.take(N=20):
-            found[sample.topic_name] = sample
-        time.sleep(0.05)
+    found = _endpoints(bus, BuiltinTopicDcpsSubscription, 2)
     assert found['rt/aod/image'].qos[Policy.History] == Policy.History.KeepLast(1000)
     assert found['rt/aod/viewpoint'].qos[Policy.History] == Policy.History.KeepLast(10)
     # the recorder asks for that depth through the shell contract

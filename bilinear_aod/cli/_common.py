@@ -131,16 +131,16 @@ def add_compute_args(parser: argparse.ArgumentParser, default_device: str = 'aut
 
 
 def _namespace_arg(text: str) -> str:
-    value = text.strip()
-    parts = value.strip('/').split('/') if value.strip('/') else []
-    if not value.startswith('/') or not all(
-        p and (p[0].isalpha() or p[0] == '_') and p.replace('_', 'a').isalnum() for p in parts
-    ):
+    from bilinear_aod.interfaces import ROS_NAME
+
+    stripped = text.strip()
+    value = stripped.rstrip('/') or '/'
+    if not stripped.startswith('/') or (value != '/' and not ROS_NAME.fullmatch(value)):
         raise argparse.ArgumentTypeError(
             f'{text!r}: expected an absolute ROS namespace such as /aod or /robot1/aod '
             '(each part [A-Za-z_][A-Za-z0-9_]*)'
         )
-    return '/' + '/'.join(parts)
+    return value
 
 
 def add_namespace_arg(parser: argparse.ArgumentParser) -> None:

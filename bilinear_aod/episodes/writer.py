@@ -14,7 +14,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 import os
 from pathlib import Path
-import re
 from types import TracebackType
 from typing import IO, Any
 
@@ -32,6 +31,7 @@ from bilinear_aod.episodes.metadata import (
 )
 from bilinear_aod.interfaces import (
     DEFAULT_QOS,
+    ROS_NAME,
     TOPICS,
     UnknownTopicError,
     cdr_serialize,
@@ -51,7 +51,6 @@ DEFAULT_MAX_CHUNK_DURATION_NS = 1_000_000_000
 LIBRARY = f'bilinear_aod/{__version__}; {LIBRARY_IDENTIFIER}'
 """The MCAP header's library string."""
 
-_ROS_NAME = re.compile(r'(/[A-Za-z_][A-Za-z0-9_]*)+')
 _CDR_HEADERS = (b'\x00\x01', b'\x00\x00')  # little- and big-endian plain CDR
 
 
@@ -245,7 +244,7 @@ class BagWriter:
             absolute ROS name, or the type is unknown and no schema is given.
         """
         self._check_open()
-        if not _ROS_NAME.fullmatch(topic):
+        if not ROS_NAME.fullmatch(topic):
             raise BagWriteError(
                 f'topic {topic!r} is not an absolute ROS name such as /aod/image '
                 '(slash-separated, each part [A-Za-z_][A-Za-z0-9_]*)'

@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
+import re
 from typing import Any
 
 from rosbags.typesys import Stores, get_types_from_msg
@@ -25,6 +26,7 @@ __all__ = [
     'INTERFACES_PACKAGE',
     'MSG_DIR',
     'NAMESPACE',
+    'ROS_NAME',
     'OUR_TYPES',
     'QOS_DEPTH',
     'SENSOR_DATA_QOS',
@@ -48,6 +50,8 @@ OUR_TYPES = INTERFACES_PACKAGE + '/msg/'
 
 NAMESPACE = '/aod'
 """The namespace the graph's relative topic names resolve in (they remap)."""
+ROS_NAME = re.compile(r'(/[A-Za-z_][A-Za-z0-9_]*)+')
+"""An absolute ROS name (topic or namespace): ``/`` then parts ``[A-Za-z_][A-Za-z0-9_]*``."""
 
 QOS_DEPTH = 10
 """KEEP_LAST depth of every reader and writer of the graph (rclpy's ``qos_profile`` integer)."""
