@@ -94,6 +94,17 @@ class Budget:
     """Network options of the Grid World runs (``None``: :attr:`net`)."""
     gridworld_dqn: dict[str, Any] = field(default_factory=dict)
     """Further DQN overrides of the Grid World runs, on top of :attr:`dqn`."""
+    gridworld_image_size: dict[str, int] = field(default_factory=dict)
+    """Observation side per Grid World task (a task not listed: :attr:`image_size`)."""
+    gridworld_max_steps: dict[str, int] = field(default_factory=dict)
+    """Step limit per Grid World task (the paper gives none; a task not listed: the env's
+    default, ``10 * size``)."""
+    converge_level: float = 0.5
+    """Fig. 5's convergence criterion: a run has converged at the first episode after which
+    the mean score of the last :attr:`converge_window` episodes never falls below this level
+    again (our criterion; the paper judges its curves by eye)."""
+    converge_window: int = 50
+    """Episodes of that running mean."""
     seeds: tuple[int, ...] = (0, 1, 2)
     """Seeds of ``reproduce`` (each seed: one training run per method)."""
     eval_scenes: int | None = None
@@ -143,6 +154,26 @@ class Budget:
             else self.net
         )
         return QNetConfig.from_dict({**base.to_dict(), 'kind': kind})
+
+    def observation_size(self, task: str) -> int:
+        """The observation side of a run's images.
+
+        :param task: task name.
+        :return: pixels per side.
+        """
+        if task_family(task) == 'gridworld':
+            return self.gridworld_image_size.get(task, self.image_size)
+        return self.image_size
+
+    def env_options(self, task: str) -> dict[str, Any]:
+        """Options of a run's environment factory beyond the image size.
+
+        :param task: task name.
+        :return: keyword arguments of :func:`make_env` (``max_steps`` for Grid World).
+        """
+        if task_family(task) == 'gridworld' and task in self.gridworld_max_steps:
+            return {'max_steps': self.gridworld_max_steps[task]}
+        return {}
 
     def train_config(self, task: str, **overrides: Any) -> TrainConfig:
         """The run settings of a run.
@@ -199,7 +230,7 @@ BUDGETS: dict[str, Budget] = {
         name='small',
         image_size=32,
         aod_episodes=1000,
-        gridworld_episodes={'gridworld10': 400, 'gridworld20': 400},
+        gridworld_episodes={'gridworld10': 800, 'gridworld20': 800},
         net=QNetConfig(),
         dqn={
             'batch_size': 32,
@@ -214,11 +245,20 @@ BUDGETS: dict[str, Budget] = {
         eval_scenes=None,
         select_every=100,
         gridworld_net=QNetConfig(channels=(8, 16, 16, 16, 16)),
-        gridworld_dqn={'target_update_episodes': 10, 'epsilon_decay_episodes': 250},
+        gridworld_dqn={
+            'train_every': 1,
+            'learning_starts': 1000,
+            'buffer_size': 100_000,
+            'target_update_episodes': 5,
+            'epsilon_decay_episodes': 300,
+        },
+        gridworld_image_size={'gridworld10': 10, 'gridworld20': 20},
+        gridworld_max_steps={'gridworld10': 400, 'gridworld20': 800},
         notes='32 px images, 1,000 AOD episodes, batch 32, one update every 4 steps, target '
         'update every 25 episodes, double DQN with Huber loss, the best of 10 checkpoints by '
-        'seen-scene success; Grid World: 400 episodes, narrow streams (8-16 channels), target '
-        'update every 10 episodes',
+        'seen-scene success; Grid World: 800 episodes, an update every step, one pixel per '
+        'cell, a step limit of 40 per cell of the side, narrow streams (8-16 channels), all '
+        'transitions kept, target update every 5 episodes, epsilon decayed over 300 episodes',
     ),
     'paper': Budget(
         name='paper',

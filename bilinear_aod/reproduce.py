@@ -27,10 +27,16 @@ import numpy as np
 
 from bilinear_aod.executor import ExecutorConfig, Job, run_jobs
 from bilinear_aod.experiments import Budget, env_factory, make_env, task_family
-from bilinear_aod.names import BASELINE_NAMES, BLIND_KINDS
+from bilinear_aod.names import BASELINE_NAMES, BLIND_KINDS, GRIDWORLD_TASKS
 from bilinear_aod.scenes.dataset import Dataset, load_dataset
 
-__all__ = ['PAPER_TABLE1', 'bootstrap_ci', 'reproduce_fig5', 'reproduce_table1']
+__all__ = [
+    'PAPER_TABLE1',
+    'bootstrap_ci',
+    'episodes_to_converge',
+    'reproduce_fig5',
+    'reproduce_table1',
+]
 
 PAPER_TABLE1: dict[tuple[str, str], tuple[float, float, float, float]] = {
     ('map', 'linear'): (0.962, 3.36, 0.683, 5.69),
@@ -411,7 +417,7 @@ def fig5_job(
     if done.is_file():
         return json.loads(done.read_text())
     trained = train(
-        env_factory(task, None, budget.image_size),
+        env_factory(task, None, budget.observation_size(task), **budget.env_options(task)),
         run_dir,
         task=task,
         dqn=budget.dqn_config(task, seed),
@@ -598,6 +604,61 @@ def _plot_training(
     plt.close(fig)
 
 
+def episodes_to_converge(scores: np.ndarray, level: float, window: int) -> int | None:
+    """When a training run converged: the first episode after which the mean score of the last
+    ``window`` episodes never falls below ``level`` again.
+
+    :param scores: the score of every training episode, in order.
+    :param level: the convergence level.
+    :param window: episodes of the running mean (only full windows count).
+    :return: the episode number (1-based: the last episode of the first window that stays at
+        or above the level); ``None`` when the run never converged, or is shorter than a window.
+    :raises ValueError: for a window below 1.
+    """
+    if window < 1:
+        raise ValueError(f'window must be at least 1, got {window}')
+    scores = np.asarray(scores, dtype=float)
+    if scores.size < window:
+        return None
+    csum = np.concatenate([[0.0], np.cumsum(scores)])
+    running = (csum[window:] - csum[:-window]) / window  # running[i]: episodes i+1 .. i+window
+    below = np.flatnonzero(running < level)
+    if below.size == 0:
+        return window
+    if below[-1] == running.size - 1:
+        return None
+    return int(below[-1]) + 1 + window
+
+
+def _fig5_rows(
+    runs: dict[str, dict[str, Any]], tasks: Sequence[str], policies: Sequence[str]
+) -> list[dict[str, Any]]:
+    """One row per task and network: convergence over the seeds, with intervals."""
+    rows = []
+    for t in tasks:
+        for p in policies:
+            mine = [r for r in runs.values() if r['task'] == t and r['policy'] == p]
+            if not mine:
+                continue
+            # a run that did not converge counts as its length: a lower bound
+            censored = [
+                r['converged_at'] if r['converged_at'] is not None else r['episodes'] for r in mine
+            ]
+            finals = [r['last_10pct_score'] for r in mine if r['last_10pct_score'] is not None]
+            rows.append(
+                {
+                    'task': t,
+                    'policy': p,
+                    'seeds': len(mine),
+                    'converged': sum(r['converged_at'] is not None for r in mine),
+                    'episodes_to_converge': bootstrap_ci([np.array([c]) for c in censored]),
+                    'per_seed': [r['converged_at'] for r in mine],
+                    'final_score': bootstrap_ci([np.array([f]) for f in finals]),
+                }
+            )
+    return rows
+
+
 def reproduce_fig5(
     budget: Budget,
     out: str | Path,
@@ -646,23 +707,44 @@ def reproduce_fig5(
     summary['failed'] = [
         {'run': o.name, 'error': o.error, 'host': o.host} for o in outcomes if not o.ok
     ]
-    for outcome in outcomes:
-        if not outcome.ok:
+    done = {o.name for o in outcomes if o.ok}
+    # runs of other Grid Worlds finished earlier in this folder are reported too
+    for t in GRIDWORLD_TASKS:
+        if t not in tasks:
+            done |= {
+                f'{t}-{p}-s{s}'
+                for p in policies
+                for s in seeds
+                if (out / 'runs' / f'{t}-{p}-s{s}' / 'done.json').is_file()
+            }
+    tasks = [t for t in GRIDWORLD_TASKS if t in tasks or any(n.startswith(f'{t}-') for n in done)]
+    window, level = budget.converge_window, budget.converge_level
+    for t, p, s in [(t, p, s) for t in tasks for p in policies for s in seeds]:
+        name = f'{t}-{p}-s{s}'
+        if name not in done:
             continue
-        ret = _episode_column(out / 'runs' / outcome.name, 'charts/episodic_return')
-        summary['runs'][outcome.name] = {
+        ret = _episode_column(out / 'runs' / name, 'charts/episodic_return')
+        summary['runs'][name] = {
+            'task': t,
+            'policy': p,
+            'seed': s,
             'episodes': int(ret.size),
             'last_10pct_score': float(ret[-max(1, ret.size // 10) :].mean()) if ret.size else None,
+            'converged_at': episodes_to_converge(ret, level, window),
         }
+    summary['convergence'] = {'level': level, 'window': window}
+    summary['rows'] = _fig5_rows(summary['runs'], tasks, policies)
     fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 3.6), squeeze=False)
     colors = {'linear': '#4c72b0', 'bilinear': '#dd8452'}
     for ax, t in zip(axes[0], tasks):
         for p in policies:
             curves = [
                 _smooth(
-                    _episode_column(out / 'runs' / f'{t}-{p}-s{s}', 'charts/episodic_return'), 100
+                    _episode_column(out / 'runs' / f'{t}-{p}-s{s}', 'charts/episodic_return'),
+                    window,
                 )
                 for s in seeds
+                if f'{t}-{p}-s{s}' in summary['runs']
             ]
             curves = [c for c in curves if c.size]
             if not curves:
@@ -672,8 +754,12 @@ def reproduce_fig5(
             x = np.arange(1, n + 1)
             ax.plot(x, arr.mean(0), color=colors.get(p), label=p)
             ax.fill_between(x, arr.min(0), arr.max(0), color=colors.get(p), alpha=0.2)
+        ax.axhline(level, color='grey', linestyle='--', linewidth=0.8, label=f'level {level:g}')
         size = t.removeprefix('gridworld')
-        ax.set_title(f'Grid World {size} x {size}: average score (100-episode mean)', fontsize=9)
+        ax.set_title(
+            f'Grid World {size} x {size}: score ({window}-episode mean; band: min-max of seeds)',
+            fontsize=9,
+        )
         ax.set_xlabel('training episode')
         ax.set_ylabel('score')
         ax.grid(alpha=0.3)
@@ -701,15 +787,37 @@ def reproduce_fig5(
         f'executor {summary["executor"]}',
         '',
         *_failed_lines(summary['failed']),
-        '| run | episodes | score, last 10 % of episodes |',
-        '|---|---:|---:|',
+        f'A run has **converged** at the first episode after which the mean score of the last '
+        f'{window} episodes stays at or above {level:g} to the end of the run. A run that never '
+        'did counts as its length in the mean (so a mean with unconverged seeds is a lower '
+        'bound, marked >=). Intervals: 95 % bootstrap over the seeds.',
+        '',
+        '| task | network | converged | episodes to converge, mean [95 %] | per seed | '
+        'score, last 10 % [95 %] |',
+        '|---|---|---:|---|---|---|',
+    ]
+    for row in summary['rows']:
+        mark = '' if row['converged'] == row['seeds'] else '>= '
+        etc = row['episodes_to_converge']
+        fin = row['final_score']
+        per_seed = ', '.join('-' if c is None else str(c) for c in row['per_seed'])
+        lines.append(
+            f'| {row["task"]} | {row["policy"]} | {row["converged"]} of {row["seeds"]} | '
+            f'{mark}{etc[0]:.0f} [{etc[1]:.0f}, {etc[2]:.0f}] | {per_seed} | '
+            f'{fin[0]:.3f} [{fin[1]:.3f}, {fin[2]:.3f}] |'
+        )
+    lines += [
+        '',
+        '| run | episodes | converged at | score, last 10 % of episodes |',
+        '|---|---:|---:|---:|',
     ]
     for name, r in summary['runs'].items():
         score = r['last_10pct_score']
+        at = '-' if r['converged_at'] is None else str(r['converged_at'])
         lines.append(
-            f'| {name} | {r["episodes"]} | {score:.3f} |'
+            f'| {name} | {r["episodes"]} | {at} | {score:.3f} |'
             if score is not None
-            else f'| {name} | 0 | n/a |'
+            else f'| {name} | 0 | - | n/a |'
         )
     lines += ['', '![Fig. 5](fig5.png)', '']
     (out / 'report.md').write_text('\n'.join(lines))

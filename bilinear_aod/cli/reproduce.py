@@ -19,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     :param sub: the top-level subparsers.
     """
-    from bilinear_aod.names import BUDGET_NAMES
+    from bilinear_aod.names import BUDGET_NAMES, GRIDWORLD_TASKS
 
     p = sub.add_parser(
         'reproduce',
@@ -36,6 +36,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--seeds', type=int, nargs='+', default=None, help='seeds (budget default)')
     p.add_argument(
         '--variants', nargs='+', default=['map', 'mop1', 'mop2'], choices=['map', 'mop1', 'mop2']
+    )
+    p.add_argument(
+        '--tasks',
+        nargs='+',
+        default=list(GRIDWORLD_TASKS),
+        choices=GRIDWORLD_TASKS,
+        help='fig5: the Grid Worlds to train (both); runs of others already in OUT are reported '
+        'too',
     )
     p.add_argument('--threads', type=int, default=None, help='torch CPU threads')
     add_compute_args(p)
@@ -101,7 +109,13 @@ def _run(args: argparse.Namespace) -> int:
         )
     else:
         result = reproduce_fig5(
-            budget, args.out, seeds=args.seeds, progress=not args.json, command=command, **runs_on
+            budget,
+            args.out,
+            tasks=args.tasks,
+            seeds=args.seeds,
+            progress=not args.json,
+            command=command,
+            **runs_on,
         )
     if args.json:
         emit_json(result)

@@ -101,7 +101,10 @@ def _run(args: argparse.Namespace) -> int:
 
     budget = BUDGETS[args.budget]
     file_cfg = load_config_file(args.config) if args.config else {}
-    image_size = args.image_size or file_cfg.get('image_size') or budget.image_size
+    image_size = (
+        args.image_size or file_cfg.get('image_size') or budget.observation_size(args.task)
+    )
+    env_options = budget.env_options(args.task)
     try:
         net = QNetConfig.from_dict(
             {**budget.net_config(args.task, args.policy).to_dict(), **file_cfg.get('net', {})}
@@ -133,7 +136,8 @@ def _run(args: argparse.Namespace) -> int:
         # Grid World has one layout: its evaluation runs on the training world.
         split = args.eval_split if data is not None else 'seen'
         eval_cb = make_greedy_eval(
-            lambda: make_env(args.task, data, split, image_size), episodes=args.eval_episodes
+            lambda: make_env(args.task, data, split, image_size, **env_options),
+            episodes=args.eval_episodes,
         )
     if args.resume and (args.out / 'checkpoint.pt').exists():
         from bilinear_aod.agents.checkpoint import read_run_config
@@ -153,7 +157,7 @@ def _run(args: argparse.Namespace) -> int:
     if not args.json:
         print(compute.describe(), file=sys.stderr)
     result = train(
-        env_factory(args.task, data, image_size),
+        env_factory(args.task, data, image_size, **env_options),
         args.out,
         task=args.task,
         dqn=None if args.resume and not file_cfg.get('dqn') else dqn,
