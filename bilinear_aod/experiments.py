@@ -8,9 +8,10 @@ much compute a run gets and how the paper's settings are scaled down to fit:
   World episodes, 4 fresh synthetic scenes (about 10 s per AOD run and 1.5 min per 20 x 20
   Grid World run on one CPU core);
 - ``small``: what made the committed results on two CPU cores: 32 x 32 images, 1,000 AOD
-  episodes, 400 Grid World episodes with 8-16 channel streams, double DQN with Huber loss,
-  model selection on seen scenes. The whole of Table 1 (18 runs) took about 3.5 h on the shared
-  2-core machine, Fig. 5 10-20 min per 20 x 20 run (``docs/results/``);
+  episodes, double DQN with Huber loss, model selection on seen scenes; 800 Grid World episodes
+  with 8-16 channel streams, one pixel per cell, an update every step and a step limit of 40
+  per cell of the side. The whole of Table 1 (18 runs) took about 3.5 h on the shared 2-core
+  machine (``docs/results/``);
 - ``paper``: the paper's settings (64 x 64 images, Fig. 3 trunk, batch 64, an update every
   step, MSE with eq. 8's max target, target update every 400 / 100 episodes, 20,000 and
   40,000 Grid World episodes) and our choices where it states none (20,000 AOD episodes,

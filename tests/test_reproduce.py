@@ -1,4 +1,5 @@
-"""``reproduce``: the bootstrap, and a tiny Table 1 end to end (MAP and MOP2, three seeds)."""
+"""``reproduce``: the bootstrap, the convergence criterion, a tiny Fig. 5 and a tiny Table 1 end to
+end (MAP and MOP2, three seeds)."""
 
 from __future__ import annotations
 
@@ -8,8 +9,9 @@ import numpy as np
 import pytest
 
 from bilinear_aod.cli import main
+from bilinear_aod.experiments import BUDGETS, with_budget_overrides
 from bilinear_aod.names import BASELINE_NAMES, BLIND_KINDS
-from bilinear_aod.reproduce import _smooth, bootstrap_ci
+from bilinear_aod.reproduce import _smooth, bootstrap_ci, episodes_to_converge, reproduce_fig5
 
 
 def test_bootstrap_interval_covers_the_mean_and_shrinks_with_data():
@@ -29,6 +31,45 @@ def test_bootstrap_interval_covers_the_mean_and_shrinks_with_data():
 def test_smoothing_uses_partial_windows():
     out = _smooth(np.array([1.0, 0.0, 1.0, 1.0]), 2)
     assert out.tolist() == [1.0, 0.5, 0.5, 1.0]
+
+
+def test_convergence_is_the_first_episode_after_which_the_running_mean_stays_up():
+    scores = np.array([-1.0, -1.0, 1.0, 1.0, 1.0, -1.0, 1.0, 1.0, 1.0, 1.0])
+    # windows of 2: means -1, 0, 1, 1, 0, 0, 1, 1, 1 (ending at episodes 2..10)
+    assert episodes_to_converge(scores, 0.5, 2) == 8
+    assert episodes_to_converge(scores, -0.5, 2) == 3
+    assert episodes_to_converge(scores, -5.0, 2) == 2  # the first full window
+    assert episodes_to_converge(scores[:6], 0.5, 2) is None  # down again at the end
+    assert episodes_to_converge(scores[:1], 0.0, 2) is None  # shorter than a window
+    with pytest.raises(ValueError, match='window'):
+        episodes_to_converge(scores, 0.0, 0)
+
+
+def test_tiny_fig5_reports_convergence_per_network(tmp_path):
+    budget = with_budget_overrides(
+        BUDGETS['small'],
+        gridworld_episodes={'gridworld10': 12, 'gridworld20': 2},
+        gridworld_max_steps={'gridworld10': 25},
+        converge_window=4,
+        converge_level=-100.0,  # every full window is above it
+    )
+    out = tmp_path / 'fig5'
+    summary = reproduce_fig5(budget, out, tasks=('gridworld10',), seeds=(0, 1), progress=False)
+    assert not summary['failed']
+    assert set(summary['runs']) == {
+        f'gridworld10-{p}-s{s}' for p in ('linear', 'bilinear') for s in (0, 1)
+    }
+    config = json.loads((out / 'runs' / 'gridworld10-linear-s0' / 'config.json').read_text())
+    assert config['obs_shape'][-1] == 10  # one pixel per cell
+    for run in summary['runs'].values():
+        assert run['episodes'] == 12 and run['converged_at'] == 4
+    rows = {r['policy']: r for r in summary['rows']}
+    assert set(rows) == {'linear', 'bilinear'}
+    assert rows['linear']['converged'] == 2
+    assert rows['linear']['episodes_to_converge'] == (4.0, 4.0, 4.0)
+    report = (out / 'report.md').read_text()
+    assert '| gridworld10 | bilinear | 2 of 2 |' in report
+    assert (out / 'fig5.png').stat().st_size > 0
 
 
 @pytest.mark.slow
