@@ -33,7 +33,7 @@ from typing import Any
 import gymnasium as gym
 
 from bilinear_aod.agents.dqn import DQNConfig
-from bilinear_aod.names import AOD_TASKS, BUDGET_NAMES, GRIDWORLD_TASKS, TASKS
+from bilinear_aod.catalog import AOD_TASKS, BUDGET_NAMES, GRIDWORLD_TASKS, TASKS
 from bilinear_aod.nets import QNetConfig
 from bilinear_aod.scenes.dataset import Dataset, load_dataset
 from bilinear_aod.train import TrainConfig

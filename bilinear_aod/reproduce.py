@@ -25,9 +25,9 @@ from typing import Any
 
 import numpy as np
 
+from bilinear_aod.catalog import BASELINE_NAMES, BLIND_KINDS, GRIDWORLD_TASKS
 from bilinear_aod.executor import ExecutorConfig, Job, run_jobs
 from bilinear_aod.experiments import Budget, env_factory, make_env, task_family
-from bilinear_aod.names import BASELINE_NAMES, BLIND_KINDS, GRIDWORLD_TASKS
 from bilinear_aod.scenes.dataset import Dataset, load_dataset
 
 __all__ = [

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from bilinear_aod.catalog import BLIND_KINDS
 from bilinear_aod.envs import make_aod_env
 from bilinear_aod.envs.baselines import make_baseline
 from bilinear_aod.envs.blind import (
@@ -20,7 +21,6 @@ from bilinear_aod.envs.blind import (
     split_tasks,
 )
 from bilinear_aod.evaluate import evaluate
-from bilinear_aod.names import BLIND_KINDS
 from bilinear_aod.scenes import load_dataset
 from bilinear_aod.scenes.grid import GRID
 from bilinear_aod.task import SceneTask, TaskConfig, next_views

@@ -1,6 +1,6 @@
 """The layers of the tree: each imports only the layers below it, and no adapter another.
 
-The order (docs/architecture.md): the base (errors, paths, names), interfaces, scenes,
+The order (docs/architecture.md): the base (errors, paths, catalog), interfaces, scenes,
 detection, task, envs, the learning layer (nets, agents, train, evaluate...), episodes, nodes,
 graph, runs, cli. Every import counts, also one inside a function: a layer that needs a higher
 one has its code in the wrong place. The rclpy package may import every layer but ``graph``;
@@ -23,7 +23,7 @@ PACKAGE = ROOT / 'bilinear_aod'
 ROS_PKG = ROOT / 'ros2_ws' / 'src' / 'bilinear_aod_ros'
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ('__init__', 'errors', 'paths', 'names'),
+    ('__init__', 'errors', 'paths', 'catalog'),
     ('interfaces',),
     ('scenes',),
     ('detection', 'scenes.synth'),

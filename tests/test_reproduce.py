@@ -8,9 +8,9 @@ import json
 import numpy as np
 import pytest
 
+from bilinear_aod.catalog import BASELINE_NAMES, BLIND_KINDS
 from bilinear_aod.cli import main
 from bilinear_aod.experiments import BUDGETS, with_budget_overrides
-from bilinear_aod.names import BASELINE_NAMES, BLIND_KINDS
 from bilinear_aod.reproduce import _smooth, bootstrap_ci, episodes_to_converge, reproduce_fig5
 
 

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from bilinear_aod.catalog import AOD_TASKS, BASELINE_NAMES, BLIND_KINDS
 from bilinear_aod.cli import CliError
 from bilinear_aod.cli._common import (
     add_compute_args,
@@ -15,7 +16,6 @@ from bilinear_aod.cli._common import (
     emit_json,
     jsonable,
 )
-from bilinear_aod.names import AOD_TASKS, BASELINE_NAMES, BLIND_KINDS
 from bilinear_aod.paths import default_data_dir
 
 __all__ = ['register']

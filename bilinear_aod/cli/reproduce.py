@@ -19,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     :param sub: the top-level subparsers.
     """
-    from bilinear_aod.names import BUDGET_NAMES, GRIDWORLD_TASKS
+    from bilinear_aod.catalog import BUDGET_NAMES, GRIDWORLD_TASKS
 
     p = sub.add_parser(
         'reproduce',

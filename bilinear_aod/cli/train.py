@@ -22,7 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     :param sub: the top-level subparsers.
     """
-    from bilinear_aod.names import BUDGET_NAMES, TASKS
+    from bilinear_aod.catalog import BUDGET_NAMES, TASKS
 
     p = sub.add_parser(
         'train',

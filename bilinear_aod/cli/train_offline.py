@@ -18,7 +18,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     :param sub: the top-level subparsers.
     """
-    from bilinear_aod.names import AOD_TASKS, BUDGET_NAMES
+    from bilinear_aod.catalog import AOD_TASKS, BUDGET_NAMES
 
     p = sub.add_parser(
         'train-offline',

@@ -23,9 +23,9 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from bilinear_aod.catalog import BASELINE_NAMES, BLIND_KINDS
 from bilinear_aod.envs.aod import AODEnv
 from bilinear_aod.envs.blind import BlindPolicy, fit_blind
-from bilinear_aod.names import BASELINE_NAMES, BLIND_KINDS
 from bilinear_aod.task import SceneTask
 
 __all__ = [
@@ -208,7 +208,7 @@ def make_baseline(
 ) -> Policy:
     """A baseline policy by name.
 
-    :param name: one of :data:`bilinear_aod.names.BASELINE_NAMES`.
+    :param name: one of :data:`bilinear_aod.catalog.BASELINE_NAMES`.
     :param env: the env it acts in.
     :param seed: seed (random policy).
     :param fit_on: the seen scenes' tasks a blind baseline is fitted on (required for them;

@@ -33,8 +33,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from bilinear_aod.catalog import BLIND_KINDS
 from bilinear_aod.detection import DetectorStub
-from bilinear_aod.names import BLIND_KINDS
 from bilinear_aod.scenes.dataset import Dataset
 from bilinear_aod.task import SceneTask, TaskConfig, next_views
 

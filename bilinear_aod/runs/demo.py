@@ -14,13 +14,13 @@ import json
 from pathlib import Path
 from typing import Any
 
+from bilinear_aod.catalog import BASELINE_NAMES
 from bilinear_aod.envs import make_aod_env
 from bilinear_aod.envs.baselines import make_baseline
 from bilinear_aod.envs.blind import split_tasks
 from bilinear_aod.episodes import check_bag, episode_stats, iter_episodes
 from bilinear_aod.evaluate import EvalResult, evaluate
 from bilinear_aod.interfaces import NAMESPACE
-from bilinear_aod.names import BASELINE_NAMES
 from bilinear_aod.nodes.errors import MissingCheckpointError
 from bilinear_aod.nodes.policy import SHIPPED_CHECKPOINT
 from bilinear_aod.paths import default_data_dir

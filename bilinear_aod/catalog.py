@@ -1,4 +1,6 @@
-"""Names the command line offers before anything heavy (torch) is imported."""
+"""The catalog of names the project offers (tasks, budgets, baselines), importable before
+anything heavy (torch): the command line lists them in `--help` and the library checks against
+them."""
 
 from __future__ import annotations
 
