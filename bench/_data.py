@@ -15,23 +15,31 @@ def default_cache() -> Path:
     return Path(env) if env else Path(tempfile.gettempdir()) / 'bilinear_aod_bench'
 
 
-def synth_dataset(cache: Path, n_scenes: int, image_size: int = 64) -> Path:
+def synth_dataset(
+    cache: Path, n_scenes: int, image_size: int = 64, image_height: int | None = None
+) -> Path:
     """A synthetic dataset of ``n_scenes`` scenes, all in the unseen split (made if missing).
 
-    The 126 grid views only (``azimuth_step_deg=20``), square ``image_size`` images.
+    The 126 grid views only (``azimuth_step_deg=20``).
 
     :param cache: folder of the cached datasets.
     :param n_scenes: number of scenes.
-    :param image_size: image side, pixels.
+    :param image_size: image width (and height, unless ``image_height``), pixels.
+    :param image_height: image height, pixels (``None``: square).
     :return: the dataset root.
     """
     from bilinear_aod.scenes.synth import SynthConfig, generate_dataset
 
-    root = cache / f'synth-{n_scenes}x{image_size}'
+    shape = f'{image_size}' if image_height is None else f'{image_size}x{image_height}'
+    root = cache / f'synth-{n_scenes}x{shape}'
     if not (root / 'splits.json').is_file():
-        print(f'generating {n_scenes} synthetic {image_size}px scenes in {root} ...', flush=True)
+        print(f'generating {n_scenes} synthetic {shape} px scenes in {root} ...', flush=True)
         cfg = SynthConfig(
-            n_scenes=n_scenes, n_seen=0, image_size=image_size, azimuth_step_deg=20.0
+            n_scenes=n_scenes,
+            n_seen=0,
+            image_size=image_size,
+            image_height=image_height,
+            azimuth_step_deg=20.0,
         )
         generate_dataset(root, cfg, jobs=1, progress=False)
     return root

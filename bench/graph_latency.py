@@ -1,6 +1,6 @@
 """Step round-trip latency of the four-process graph, beside the in-process env step time.
 
-For each image size it makes (once, cached) a one-scene synthetic dataset with square images,
+For each image size it makes (once, cached) a one-scene synthetic dataset of that width and height,
 then in one run:
 
 - times ``AODEnv.step`` in process (random actions, resets between episodes);
@@ -11,7 +11,7 @@ then in one run:
 - after the schedule, measures the idle graph's CPU use from ``/proc`` over ``--idle-s``.
 
 Prints one table; nothing is asserted. Run: ``.venv/bin/python bench/graph_latency.py``
-(``--sizes 64,480 --steps 1000``).
+(``--sizes 64,640x480 --steps 1000``).
 """
 
 from __future__ import annotations
@@ -27,18 +27,9 @@ import time
 
 import numpy as np
 
+from bench._data import synth_dataset
 from bilinear_aod.envs import make_aod_env
 from bilinear_aod.graph.launch import GraphLauncher, free_domain
-from bilinear_aod.scenes.synth import SynthConfig, generate_dataset
-
-
-def dataset(cache: Path, size: int) -> Path:
-    root = cache / f'synth-{size}'
-    if not (root / 'splits.json').is_file():
-        print(f'generating a one-scene {size}x{size} dataset in {root} ...', flush=True)
-        cfg = SynthConfig(n_scenes=1, n_seen=0, image_size=size, azimuth_step_deg=20.0)
-        generate_dataset(root, cfg, jobs=1, progress=False)
-    return root
 
 
 def env_step_times(data: Path, steps: int) -> np.ndarray:
@@ -107,7 +98,11 @@ def graph_run(data: Path, steps: int, idle_s: float, work: Path) -> dict[str, fl
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--sizes', default='64,480', help='image sides (default 64,480)')
+    parser.add_argument(
+        '--sizes',
+        default='64,640x480',
+        help='image sizes, WIDTH or WIDTHxHEIGHT (default 64,640x480)',
+    )
     parser.add_argument('--steps', type=int, default=1000, help='graph steps per size')
     parser.add_argument('--idle-s', type=float, default=10.0, help='idle CPU window, seconds')
     parser.add_argument(
@@ -119,8 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     rows = []
-    for size in (int(s) for s in args.sizes.split(',')):
-        data = dataset(args.cache, size)
+    for size in args.sizes.split(','):
+        width, _, height = size.partition('x')
+        data = synth_dataset(args.cache, 1, int(width), int(height) if height else None)
         env_times = env_step_times(data, args.steps)
         with tempfile.TemporaryDirectory() as work:
             g = graph_run(data, args.steps, args.idle_s, Path(work))
@@ -134,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     for size, env_times, g in rows:
         e50, e99 = np.percentile(env_times, [50, 99]) * 1e3
         print(
-            f'| {size}x{size} | {e50:.3f} | {e99:.3f} | {g["steps"]} | '
+            f'| {size} | {e50:.3f} | {e99:.3f} | {g["steps"]} | '
             f'{g["cycle_p50"] * 1e3:.2f} | {g["cycle_p99"] * 1e3:.2f} | '
             f'{g["view_p50"] * 1e3:.2f} | {g["view_p99"] * 1e3:.2f} | '
             f'{g["cycle_p50"] * 1e3 / e50:.0f}x | {100 * g["idle_cpu"]:.2f} % of a core |'

@@ -13,8 +13,8 @@ the step's ``sensor_msgs/Image`` (one image to one reader, where the graph sends
 - ``ddsperf ping``/``pong`` (Debian's ``cyclonedds-tools``, C), loopback only, when installed;
   its pings carry the image size both ways.
 
-The synthetic scenes are square, so 480x480 stands in for 640x480. Graph runs and floors
-alternate, several times per size.
+Images of 64x64 and 640x480 pixels (a VGA camera; the synthetic generator renders any
+width and height). Graph runs and floors alternate, several times per size.
 """
 
 from __future__ import annotations
@@ -38,12 +38,15 @@ NAME = 'graph'
 COMMAND = 'bilinear-aod bench --only graph'
 REPO = Path(__file__).resolve().parents[1]
 REQUEST = 128
+SQUARE = (64, 64)
+VGA = (640, 480)
 
 
-def image_payload(size: int) -> int:
-    """Bytes of the CDR ``sensor_msgs/Image`` of a ``size`` x ``size`` rgb8 image.
+def image_payload(width: int, height: int) -> int:
+    """Bytes of the CDR ``sensor_msgs/Image`` of a ``width`` x ``height`` rgb8 image.
 
-    :param size: image side.
+    :param width: image width, pixels.
+    :param height: image height, pixels.
     :return: the payload size, encapsulation header included.
     """
     from bilinear_aod.interfaces import cdr_serialize, typestore
@@ -54,12 +57,12 @@ def image_payload(size: int) -> int:
     )
     image = T['sensor_msgs/msg/Image'](
         header=header,
-        height=size,
-        width=size,
+        height=height,
+        width=width,
         encoding='rgb8',
         is_bigendian=0,
-        step=3 * size,
-        data=np.zeros(3 * size * size, np.uint8),
+        step=3 * width,
+        data=np.zeros(3 * width * height, np.uint8),
     )
     return len(cdr_serialize(image, 'sensor_msgs/msg/Image'))
 
@@ -162,9 +165,11 @@ def run(scale: Scale, cache: Path) -> list[Row]:
     rows = []
     reps = pick(scale, 1, 2, 3)
     steps = pick(scale, 12, 150, 400)
-    for size in pick(scale, (64,), (64, 480), (64, 480)):
-        data = synth_dataset(cache, 1, size)
-        payload = image_payload(size)
+    for width, height in pick(scale, (SQUARE,), (SQUARE, VGA), (SQUARE, VGA)):
+        data = synth_dataset(cache, 1, width, None if height == width else height)
+        payload = image_payload(width, height)
+        size = f'{width}x{height}'
+
         cycles: list[float] = []
         views: list[float] = []
         raw: list[np.ndarray] = []
@@ -181,7 +186,7 @@ def run(scale: Scale, cache: Path) -> list[Row]:
                     c_floor.append(c)
         ours = float(np.median(cycles)) * 1e3
         floor = float(np.median(np.concatenate(raw))) * 1e3
-        what = f'graph step round trip p50, {size}x{size} rgb8 ({payload:,} B image)'
+        what = f'graph step round trip p50, {size} rgb8 ({payload:,} B image)'
         note = f'{reps} graph runs of about {steps} steps, recorder on'
         rows.append(
             Row(
@@ -200,7 +205,7 @@ def run(scale: Scale, cache: Path) -> list[Row]:
         rows.append(
             Row(
                 NAME,
-                f'graph view round trip p50 (NextView -> image + viewpoint back), {size}x{size}',
+                f'graph view round trip p50 (NextView -> image + viewpoint back), {size}',
                 float(np.median(views)) * 1e3,
                 'raw cyclonedds-python ping-pong',
                 floor,

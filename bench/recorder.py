@@ -25,7 +25,7 @@ NAME = 'recorder'
 COMMAND = 'bilinear-aod bench --only recorder'
 
 
-def _messages(n_episodes: int, image: int) -> list[tuple[str, str, bytes, int]]:
+def _messages(n_episodes: int, image: tuple[int, int]) -> list[tuple[str, str, bytes, int]]:
     from bilinear_aod.episodes.synthetic import synthetic_episode
     from bilinear_aod.interfaces import cdr_serialize
 
@@ -33,7 +33,7 @@ def _messages(n_episodes: int, image: int) -> list[tuple[str, str, bytes, int]]:
     out = []
     t0 = 1_700_000_000_000_000_000
     for k in range(n_episodes):
-        ep = synthetic_episode(k, t0, rng=rng, steps=8, image_size=(image, image))
+        ep = synthetic_episode(k, t0, rng=rng, steps=8, image_size=image)
         for topic, msg, t in ep.messages:
             out.append((topic, msg.__msgtype__, cdr_serialize(msg, msg.__msgtype__), t))
         t0 = ep.messages[-1][2] + 1_000_000
@@ -101,8 +101,8 @@ def run(scale: Scale, cache: Path) -> list[Row]:
     """
     del cache
     rows = []
-    for image in pick(scale, (64,), (64, 480), (64, 480)):
-        episodes = pick(scale, 3, 60, 200) if image == 64 else pick(scale, 2, 8, 25)
+    for image in pick(scale, ((64, 64),), ((64, 64), (480, 640)), ((64, 64), (480, 640))):
+        episodes = pick(scale, 3, 60, 200) if image == (64, 64) else pick(scale, 2, 8, 25)
         messages = _messages(episodes, image)
         mbytes = sum(len(m[2]) for m in messages) / 1e6
         with tempfile.TemporaryDirectory() as work:
@@ -115,7 +115,7 @@ def run(scale: Scale, cache: Path) -> list[Row]:
         rows.append(
             Row(
                 NAME,
-                f'recorder throughput, {image}x{image} images, zstd',
+                f'recorder throughput, {image[1]}x{image[0]} images, zstd',
                 rate['ours'],
                 'plain mcap Writer, same settings',
                 rate['plain'],

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 import hashlib
 import json
 from pathlib import Path
@@ -172,6 +173,30 @@ def test_504_view_scene_loads_as_126(tmp_path):
     assert [v.image_id for v in scene.views[:3]] == [0, 4, 8]
 
 
+def test_non_square_images_keep_the_horizontal_view_and_load(tmp_path):
+    cfg = SynthConfig(
+        n_scenes=1, n_seen=0, image_size=40, image_height=30, azimuth_step_deg=20.0, seed=2
+    )
+    root = generate_dataset(tmp_path, cfg, jobs=1, progress=False)
+    camera = json.loads((root / 'camera.json').read_text())
+    assert (camera['width'], camera['height'], camera['cy']) == (40, 30, 15.0)
+    scene = load_dataset(root).scene('000001')
+    assert scene.image_shape == (30, 40)
+    assert scene.image(0).shape == (30, 40, 3)
+    K = np.array(scene.camera(0).K)
+    assert (K[0, 2], K[1, 2]) == (20.0, 15.0)
+    # the same camera as the square render, cropped: its focal length is the square one's
+    square = json.loads(
+        (
+            generate_dataset(
+                tmp_path / 'sq', replace(cfg, image_height=None), jobs=1, progress=False
+            )
+            / 'camera.json'
+        ).read_text()
+    )
+    assert camera['fx'] == pytest.approx(square['fx'])
+
+
 def test_bad_settings():
     with pytest.raises(ValueError, match='n_seen'):
         SynthConfig(n_scenes=2, n_seen=3)
@@ -179,5 +204,7 @@ def test_bad_settings():
         SynthConfig(identifiable_range=(0.5, 0.2))
     with pytest.raises(ValueError, match='version'):
         SynthConfig(version=3)
+    with pytest.raises(ValueError, match='image_height'):
+        SynthConfig(image_height=8)
     with pytest.raises(ValueError, match='map_patch_views'):
         SynthConfig(map_patch_views=(2, 1))

@@ -144,6 +144,7 @@ def look_at_camera(
     target: Sequence[float],
     size: int,
     fov_deg: float,
+    height: int | None = None,
 ) -> Camera:
     """A camera on a sphere around ``target`` looking at it, with the world z axis up.
 
@@ -151,8 +152,9 @@ def look_at_camera(
     :param azimuth_deg: azimuth, counter-clockwise from the world x axis seen from above.
     :param distance: distance to ``target``, mm.
     :param target: the point looked at, mm.
-    :param size: square image side, pixels.
+    :param size: image width, pixels (and height, unless ``height`` is given).
     :param fov_deg: horizontal field of view, degrees.
+    :param height: image height, pixels (``None``: square); the principal point is the centre.
     :return: the camera.
     """
     e, a = math.radians(elevation_deg), math.radians(azimuth_deg)
@@ -169,8 +171,9 @@ def look_at_camera(
     R_w2c = R_c2w.T
     t_w2c = -R_w2c @ center
     f = 0.5 * size / math.tan(math.radians(fov_deg) / 2)
-    K = np.array([[f, 0.0, size / 2], [0.0, f, size / 2], [0.0, 0.0, 1.0]])
-    return Camera(K=K, R_w2c=R_w2c, t_w2c=t_w2c, width=size, height=size)
+    h = height or size
+    K = np.array([[f, 0.0, size / 2], [0.0, f, h / 2], [0.0, 0.0, 1.0]])
+    return Camera(K=K, R_w2c=R_w2c, t_w2c=t_w2c, width=size, height=h)
 
 
 @dataclass

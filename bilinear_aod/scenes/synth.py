@@ -124,7 +124,11 @@ class SynthConfig:
     seed: int = 0
     """Master seed: the same seed gives the same bytes."""
     image_size: int = 128
-    """Side of the square images, pixels."""
+    """Side of the square images, pixels; their width when :attr:`image_height` is set."""
+    image_height: int | None = None
+    """Height of the images, pixels (``None``: square). The horizontal field of view stays
+    :attr:`fov_deg`; the layout checks still render square views (``check_size``, and the
+    width for the final check), so a layout's acceptance does not depend on the height."""
     azimuth_step_deg: float = SOURCE_AZIMUTH_STEP_DEG
     """Azimuth spacing of the rendered images: 5 as in T-LESS (504 images per scene, of
     which the loader keeps 126), or 20 for the 126 grid views only (four times faster)."""
@@ -173,6 +177,8 @@ class SynthConfig:
             raise ValueError(f'azimuth_step_deg must be 5, 10 or 20, got {self.azimuth_step_deg}')
         if self.image_size < 16:
             raise ValueError(f'image_size must be >= 16, got {self.image_size}')
+        if self.image_height is not None and self.image_height < 16:
+            raise ValueError(f'image_height must be None or >= 16, got {self.image_height}')
         if self.version not in (1, 2):
             raise ValueError(f'version must be 1 or 2, got {self.version}')
         for name in ('identifiable_range', 'side_identifiable_range'):
@@ -584,7 +590,9 @@ def add_clutter(
 
 
 @cache
-def _cameras(cfg: SynthConfig, size: int) -> list[tuple[float, float, Camera]]:
+def _cameras(
+    cfg: SynthConfig, size: int, height: int | None = None
+) -> list[tuple[float, float, Camera]]:
     cams = []
     for elev in ELEVATIONS_DEG:
         for k in range(round(360 / cfg.azimuth_step_deg)):
@@ -596,6 +604,7 @@ def _cameras(cfg: SynthConfig, size: int) -> list[tuple[float, float, Camera]]:
                 (0.0, 0.0, cfg.look_at_height_mm),
                 size,
                 cfg.fov_deg,
+                height,
             )
             cams.append((elev, az, cam))
     return cams
@@ -678,7 +687,7 @@ def _write_scene(folder: Path, objects: list[SceneObject], cfg: SynthConfig, num
     noise = np.random.default_rng(np.random.SeedSequence([cfg.seed, number, 1]))
     depth_scale = 0.1
     cams, gts, infos = {}, {}, {}
-    for image_id, (elev, _az, cam) in enumerate(_cameras(cfg, cfg.image_size)):
+    for image_id, (elev, _az, cam) in enumerate(_cameras(cfg, cfg.image_size, cfg.image_height)):
         view = render(objects, cam, cfg.look, rng=noise)
         name = f'{image_id:06d}'
         cv2.imwrite(str(folder / 'rgb' / f'{name}.png'), cv2.cvtColor(view.rgb, cv2.COLOR_RGB2BGR))
@@ -848,14 +857,15 @@ def generate_dataset(
     splits = {'seen': ids[: cfg.n_seen], 'unseen': ids[cfg.n_seen :]}
     targets = {sid: list(TARGET_IDS) for sid in ids}
     f = cfg.image_size
+    h = cfg.image_height or f
     fx = 0.5 * f / math.tan(math.radians(cfg.fov_deg) / 2)
     camera = {
         'cx': f / 2,
-        'cy': f / 2,
+        'cy': h / 2,
         'depth_scale': 0.1,
         'fx': fx,
         'fy': fx,
-        'height': f,
+        'height': h,
         'width': f,
     }
     meta = {
