@@ -8,7 +8,7 @@ much compute a run gets and how the paper's settings are scaled down to fit:
   World episodes, 4 fresh synthetic scenes (about 10 s per AOD run and 1.5 min per 20 x 20
   Grid World run on one CPU core);
 - ``small``: what made the committed results on two CPU cores: 32 x 32 images, 1,000 AOD
-  episodes, double DQN with Huber loss, model selection on seen scenes; 800 Grid World episodes
+  episodes, double DQN with Huber loss, model selection on seen scenes; 600 Grid World episodes
   with 8-16 channel streams, one pixel per cell, an update every step and a step limit of 40
   per cell of the side. The whole of Table 1 (18 runs) took about 3.5 h on the shared 2-core
   machine (``docs/results/``);
@@ -231,7 +231,7 @@ BUDGETS: dict[str, Budget] = {
         name='small',
         image_size=32,
         aod_episodes=1000,
-        gridworld_episodes={'gridworld10': 800, 'gridworld20': 800},
+        gridworld_episodes={'gridworld10': 600, 'gridworld20': 600},
         net=QNetConfig(),
         dqn={
             'batch_size': 32,
@@ -257,7 +257,7 @@ BUDGETS: dict[str, Budget] = {
         gridworld_max_steps={'gridworld10': 400, 'gridworld20': 800},
         notes='32 px images, 1,000 AOD episodes, batch 32, one update every 4 steps, target '
         'update every 25 episodes, double DQN with Huber loss, the best of 10 checkpoints by '
-        'seen-scene success; Grid World: 800 episodes, an update every step, one pixel per '
+        'seen-scene success; Grid World: 600 episodes, an update every step, one pixel per '
         'cell, a step limit of 40 per cell of the side, narrow streams (8-16 channels), all '
         'transitions kept, target update every 5 episodes, epsilon decayed over 300 episodes',
     ),

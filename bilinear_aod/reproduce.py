@@ -422,7 +422,8 @@ def fig5_job(
         task=task,
         dqn=budget.dqn_config(task, seed),
         net=budget.net_config(task, policy),
-        config=budget.train_config(task, progress=False, tensorboard=False),
+        # the replay buffer goes with every checkpoint, so that a resume continues exactly
+        config=budget.train_config(task, progress=False, tensorboard=False, save_replay=True),
         resume=(run_dir / 'checkpoint.pt').exists(),
         device=device,
         precision=precision,
