@@ -8,8 +8,8 @@ much compute a run gets and how the paper's settings are scaled down to fit:
   World episodes, 4 fresh synthetic scenes (about 10 s per AOD run and 1.5 min per 20 x 20
   Grid World run on one CPU core);
 - ``small``: what made the committed results on two CPU cores: 32 x 32 images, 1,000 AOD
-  episodes, double DQN with Huber loss, model selection on seen scenes; 600 Grid World episodes
-  with 8-16 channel streams, one pixel per cell, an update every step and a step limit of 40
+  episodes, double DQN with Huber loss, model selection on seen scenes; 400 Grid World episodes
+  with 8-16 channel streams, two pixels per cell, an update every step and a step limit of 40
   per cell of the side. The whole of Table 1 (18 runs) took about 3.5 h on the shared 2-core
   machine (``docs/results/``);
 - ``paper``: the paper's settings (64 x 64 images, Fig. 3 trunk, batch 64, an update every
@@ -231,7 +231,7 @@ BUDGETS: dict[str, Budget] = {
         name='small',
         image_size=32,
         aod_episodes=1000,
-        gridworld_episodes={'gridworld10': 600, 'gridworld20': 600},
+        gridworld_episodes={'gridworld10': 400, 'gridworld20': 400},
         net=QNetConfig(),
         dqn={
             'batch_size': 32,
@@ -251,15 +251,15 @@ BUDGETS: dict[str, Budget] = {
             'learning_starts': 1000,
             'buffer_size': 100_000,
             'target_update_episodes': 5,
-            'epsilon_decay_episodes': 300,
+            'epsilon_decay_episodes': 200,
         },
-        gridworld_image_size={'gridworld10': 10, 'gridworld20': 20},
+        gridworld_image_size={'gridworld10': 20, 'gridworld20': 40},
         gridworld_max_steps={'gridworld10': 400, 'gridworld20': 800},
         notes='32 px images, 1,000 AOD episodes, batch 32, one update every 4 steps, target '
         'update every 25 episodes, double DQN with Huber loss, the best of 10 checkpoints by '
-        'seen-scene success; Grid World: 600 episodes, an update every step, one pixel per '
+        'seen-scene success; Grid World: 400 episodes, an update every step, two pixels per '
         'cell, a step limit of 40 per cell of the side, narrow streams (8-16 channels), all '
-        'transitions kept, target update every 5 episodes, epsilon decayed over 300 episodes',
+        'transitions kept, target update every 5 episodes, epsilon decayed over 200 episodes',
     ),
     'paper': Budget(
         name='paper',

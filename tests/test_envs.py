@@ -213,3 +213,38 @@ def test_stable_baselines3_dqn_runs_on_a_registered_env():
     action, _ = model.predict(obs, deterministic=True)
     assert env.action_space.contains(int(action))
     assert model.num_timesteps >= 300
+
+
+@pytest.mark.parametrize('budget', ['small', 'paper'])
+@pytest.mark.parametrize('task', ['gridworld10', 'gridworld20'])
+def test_the_trunk_tells_every_agent_cell_apart(budget, task):
+    """A budget's render and conv trunk must keep the agent's cell, or the state is aliased.
+
+    Rendered at one pixel per cell, the trunk's three max pools merged most cells into one
+    feature map (3,026 of 3,081 pairs on 10 x 10) and no network learned the world. This checks
+    the trunk's output maps, which both networks share; the bilinear network's orderless pooling
+    after them may still merge cells at initialisation (it does for a few pairs of the 20 x 20
+    world with some seeds), which training can undo. ``tiny`` (4-channel streams) is left out:
+    it is for CI, not for results.
+    """
+    import torch
+
+    from bilinear_aod.experiments import BUDGETS
+    from bilinear_aod.nets import build_qnet
+
+    b = BUDGETS[budget]
+    env = make_gridworld_env(int(task.removeprefix('gridworld')), b.observation_size(task), 0)
+    env = env.unwrapped
+    env.reset(seed=0)
+    obs = []
+    for cell in zip(*np.nonzero(~env.walls)):
+        env._pos = (int(cell[0]), int(cell[1]))
+        obs.append(env._obs())
+    x = torch.tensor(np.stack(obs), dtype=torch.float32) / 255.0
+    torch.manual_seed(0)
+    net = build_qnet(b.net_config(task, 'linear'), x.shape[1:], 4)
+    with torch.no_grad():
+        maps = net.trunk(x).flatten(1)
+    dist = torch.cdist(maps, maps)
+    dist.fill_diagonal_(float('inf'))
+    assert float(dist.min()) > 1e-4 * float(maps.norm(dim=1).mean())
