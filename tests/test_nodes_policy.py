@@ -244,10 +244,7 @@ def test_a_restarted_policy_aborts_the_episode_a_dead_session_left_open(
     with pytest.raises(SessionLockedError, match='another policy process'):
         _lone_policy(tmp_path, dataset)
     # what SIGKILL does: the lock goes with the process, close() never runs
-    import os
-
-    os.close(dead._lock_fd)  # noqa: SLF001
-    dead._lock_fd = None  # noqa: SLF001
+    dead._journal.release()  # noqa: SLF001
     fresh, fresh_ports = _lone_policy(tmp_path, dataset)
     fresh.tick()
     (_, aborted), (_, own_start), _ = fresh_ports.take()

@@ -33,13 +33,18 @@ are ``<session>-<n>`` with a random session id per process. The open episode is 
 small journal file (locked while the process lives); a policy that starts and finds a journal
 left by a dead session (``kill -9``) publishes ``ABORTED`` for that episode before its own
 first one, and a policy that shuts down mid-episode publishes ``ABORTED`` itself.
+
+The parts live beside it: the journal and its lock in :mod:`bilinear_aod.nodes.journal`, the
+start-view schedule in :mod:`bilinear_aod.nodes.schedule`, the running episode's state and the
+finished episodes in :mod:`bilinear_aod.nodes.episode`; this module is the node: start-up,
+the handlers and the step that turns a complete view into a move.
 """
 
 from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 import json
 import os
 from pathlib import Path
@@ -58,10 +63,13 @@ from bilinear_aod.envs.baselines import (
     needs_observation,
 )
 from bilinear_aod.envs.observation import message_observation
-from bilinear_aod.evaluate import EpisodePlan, rates, start_plans, start_seed
+from bilinear_aod.evaluate import rates
 from bilinear_aod.interfaces import messages
 from bilinear_aod.nodes.base import NodeLogic, Ports
-from bilinear_aod.nodes.errors import MissingCheckpointError, SessionLockedError
+from bilinear_aod.nodes.episode import OUTCOMES, EpisodeResult, RunningEpisode, percentiles
+from bilinear_aod.nodes.errors import MissingCheckpointError
+from bilinear_aod.nodes.journal import SessionJournal
+from bilinear_aod.nodes.schedule import SCHEDULES, make_schedule
 from bilinear_aod.nodes.sources import check_source, open_dataset
 from bilinear_aod.paths import default_data_dir
 from bilinear_aod.scenes.dataset import SPLITS, Dataset
@@ -82,8 +90,6 @@ SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / 'data' / 'bilinear_ma
 
 BEHAVIOURS = ('checkpoint', 'oracle', 'random')
 """Behaviour policies the node can run."""
-SCHEDULES = ('all_starts', 'random')
-"""Episode schedules: every start view of every scene in order, or seeded random draws."""
 
 
 @dataclass(frozen=True)
@@ -188,87 +194,6 @@ class PolicyParams:
         return Path.home() / '.cache' / 'bilinear_aod' / f'policy-domain{domain}.json'
 
 
-@dataclass
-class EpisodeResult:
-    """How one episode went."""
-
-    episode_id: str
-    scene_id: str
-    start_view: int
-    targets: tuple[int, ...]
-    outcome: str
-    """``success``, ``failure``, ``error`` or ``aborted``."""
-    path_length: int
-    views: list[int] = field(default_factory=list)
-    actions: list[int] = field(default_factory=list)
-    message: str = ''
-
-    @property
-    def success(self) -> bool:
-        """Whether every target was identified."""
-        return self.outcome == 'success'
-
-
-def make_schedule(
-    params: PolicyParams, dataset: Dataset, config: TaskConfig, task: Callable[..., SceneTask]
-) -> list[EpisodePlan]:
-    """The episodes a policy node runs.
-
-    :param params: its parameters (split, scenes, schedule, episodes, seed).
-    :param dataset: the dataset.
-    :param config: the task settings.
-    :param task: ``task(scene_id, targets) -> SceneTask`` (cached by the caller).
-    :return: the plans, in running order.
-    :raises ValueError: for scenes outside the split, or a split without start views.
-    """
-    ids = dataset.scene_ids if params.split == 'all' else list(dataset.splits[params.split])
-    if params.scenes:
-        wanted = [s.strip() for s in params.scenes.split(',') if s.strip()]
-        outside = [s for s in wanted if s not in ids]
-        if outside:
-            raise ValueError(f'scenes {outside} are not in split {params.split!r}: {ids}')
-        ids = wanted
-    tasks = {sid: task(sid, config.episode_targets(dataset.targets(sid))) for sid in ids}
-    ids = [sid for sid in ids if tasks[sid].start_views().size]
-    if not ids:
-        raise ValueError(f'split {params.split!r} has no scene with a start view')
-    if params.schedule == 'all_starts':
-        plans = start_plans((tasks[sid] for sid in ids), params.seed)
-        return plans[: params.episodes] if params.episodes else plans
-    rng = np.random.default_rng(params.seed)
-    plans = []
-    for _ in range(params.episodes):
-        sid = ids[int(rng.integers(len(ids)))]
-        views = tasks[sid].start_views()
-        v = int(views[int(rng.integers(views.size))])
-        plans.append(EpisodePlan(sid, tasks[sid].targets, v, start_seed(params.seed, sid, v)))
-    return plans
-
-
-@dataclass
-class _Running:
-    plan: EpisodePlan
-    episode_id: str
-    task: SceneTask
-    step: int = 0
-    """The step whose view is awaited (or being handled)."""
-    view: int = 0
-    """The view the camera is at (after the last complete view)."""
-    expected: int = 0
-    """The index the awaited view must have."""
-    found: int = 0
-    views: list[int] = field(default_factory=list)
-    actions: list[int] = field(default_factory=list)
-    viewpoint: Any = None
-    image: Any = None
-    detection: Any = None
-    deadline: float = 0.0
-    retried: bool = False
-    requested_at: float = 0.0
-    cycle_at: float = 0.0
-    view_timed: bool = False
-
-
 class PolicyNode(NodeLogic):
     """Runs the episode schedule over the graph.
 
@@ -325,10 +250,9 @@ class PolicyNode(NodeLogic):
         viewpoint both here (the view round trip, without the detector)."""
         self.cycle_s: list[float] = []
         """Per step: NextView (or ViewRequest) published -> the next NextView published."""
-        self._journal = params.journal_path()
-        self._lock_fd = _lock(self._journal)
+        self._journal = SessionJournal(params.journal_path())
         self._next = 0
-        self._run: _Running | None = None
+        self._run: RunningEpisode | None = None
         self._images: OrderedDict[int, Any] = OrderedDict()
         self._state = 'waiting'
         self._waiting_since = ports.monotonic()
@@ -438,7 +362,7 @@ class PolicyNode(NodeLogic):
         self._start_next()
 
     def _close_dead_session(self) -> None:
-        state = _read_journal(self._journal)
+        state = self._journal.read()
         if state is None:
             return
         text = (
@@ -462,7 +386,7 @@ class PolicyNode(NodeLogic):
                 message=text,
             ),
         )
-        _clear_journal(self._journal)
+        self._journal.clear()
 
     # -- episodes ----------------------------------------------------------------------------
 
@@ -471,7 +395,7 @@ class PolicyNode(NodeLogic):
             plan = self.schedule[self._next]
             self._next += 1
             task = self._task(plan.scene_id, plan.targets)
-            run = _Running(plan, f'{self.session}-{self._next:05d}', task)
+            run = RunningEpisode(plan, f'{self.session}-{self._next:05d}', task)
             run.view = run.expected = plan.start_view
             run.views = [plan.start_view]
             self._run = run
@@ -486,7 +410,7 @@ class PolicyNode(NodeLogic):
         self._run = None
         self._finish_schedule()
 
-    def _request(self, run: _Running, step: int, index: int) -> None:
+    def _request(self, run: RunningEpisode, step: int, index: int) -> None:
         now = self.ports.monotonic()
         run.requested_at = now
         if step == 0:
@@ -503,15 +427,14 @@ class PolicyNode(NodeLogic):
             ),
         )
 
-    def _event(self, event: int, run: _Running, **fields: Any) -> Any:
-        n = len(run.plan.targets)
+    def _event(self, event: int, run: RunningEpisode, **fields: Any) -> Any:
         values: dict[str, Any] = {
             'episode_id': run.episode_id,
             'scene_id': run.plan.scene_id,
             'target_ids': run.plan.targets,
             'step': len(run.actions),
             'view_index': run.view,
-            'identified': [bool(run.found >> i & 1) for i in range(n)],
+            'identified': run.identified(),
             'policy': self.policy_name,
         }
         values.update(fields)
@@ -547,7 +470,7 @@ class PolicyNode(NodeLogic):
         self._time_view(run)
         self._advance()
 
-    def _time_view(self, run: _Running) -> None:
+    def _time_view(self, run: RunningEpisode) -> None:
         if run.image is not None and run.viewpoint is not None and not run.view_timed:
             run.view_timed = True
             self.view_latency_s.append(self.ports.monotonic() - run.requested_at)
@@ -568,7 +491,7 @@ class PolicyNode(NodeLogic):
         self._finish(run, 'error', msg.message)
         self._start_next()
 
-    def _awaited(self, msg: Any) -> _Running | None:
+    def _awaited(self, msg: Any) -> RunningEpisode | None:
         run = self._run
         if run is None or msg.episode_id != run.episode_id or int(msg.step) != run.step:
             return None
@@ -621,8 +544,8 @@ class PolicyNode(NodeLogic):
         run.actions.append(int(action))
         run.views.append(target)
         run.step, run.expected = step + 1, target
-        run.viewpoint = run.image = run.detection = None
-        run.retried = run.view_timed = False
+        run.clear_step()
+        run.retried = False
         if step > 0:
             self.cycle_s.append(now - run.cycle_at)
         run.cycle_at = run.requested_at = now
@@ -643,7 +566,7 @@ class PolicyNode(NodeLogic):
             ),
         )
 
-    def _observation(self, run: _Running) -> np.ndarray:
+    def _observation(self, run: RunningEpisode) -> np.ndarray:
         return message_observation(
             messages.image_array(run.image),
             self.image_size,
@@ -661,7 +584,7 @@ class PolicyNode(NodeLogic):
         self.publish('episode', self._event(event, run, message=message))
         self._finish(run, 'error' if event == messages.ERROR else 'aborted', message)
 
-    def _finish(self, run: _Running, outcome: str, message: str = '') -> None:
+    def _finish(self, run: RunningEpisode, outcome: str, message: str = '') -> None:
         views = run.views if outcome in ('success', 'failure') else run.views[: run.step]
         self.results.append(
             EpisodeResult(
@@ -677,7 +600,7 @@ class PolicyNode(NodeLogic):
             )
         )
         self._run = None
-        _clear_journal(self._journal)
+        self._journal.clear()
 
     # -- the end -----------------------------------------------------------------------------
 
@@ -688,7 +611,7 @@ class PolicyNode(NodeLogic):
         """
         counted = [r for r in self.results if r.outcome in ('success', 'failure')]
         figures = rates((r.success, r.path_length) for r in counted)
-        outcomes = {k: sum(r.outcome == k for r in self.results) for k in _OUTCOMES}
+        outcomes = {k: sum(r.outcome == k for r in self.results) for k in OUTCOMES}
         return {
             'policy': self.policy_name,
             'backend': self.backend,
@@ -703,9 +626,9 @@ class PolicyNode(NodeLogic):
             'apl': figures.apl,
             'apl_all': figures.apl_all,
             'latency_s': {
-                'request_to_view': _percentiles(self.view_latency_s),
-                'request_to_detection': _percentiles(self.request_latency_s),
-                'step_cycle': _percentiles(self.cycle_s),
+                'request_to_view': percentiles(self.view_latency_s),
+                'request_to_detection': percentiles(self.request_latency_s),
+                'step_cycle': percentiles(self.cycle_s),
             },
             'results': [asdict(r) for r in self.results],
         }
@@ -737,12 +660,9 @@ class PolicyNode(NodeLogic):
         self._closed = True
         if self._run is not None:
             self._end_abnormally(messages.ABORTED, 'policy: shut down in the middle of an episode')
-        if self._lock_fd is not None:
-            os.close(self._lock_fd)
-            self._lock_fd = None
+        self._journal.release()
 
-    def _write_journal(self, run: _Running) -> None:
-        n = len(run.plan.targets)
+    def _write_journal(self, run: RunningEpisode) -> None:
         state = {
             'session': self.session,
             'pid': os.getpid(),
@@ -751,15 +671,10 @@ class PolicyNode(NodeLogic):
             'targets': list(run.plan.targets),
             'step': len(run.actions),
             'view_index': run.view,
-            'identified': [bool(run.found >> i & 1) for i in range(n)],
+            'identified': run.identified(),
             'policy': self.policy_name,
         }
-        tmp = self._journal.with_name(f'.{self._journal.name}.tmp')
-        tmp.write_text(json.dumps(state), encoding='utf-8')
-        os.replace(tmp, self._journal)
-
-
-_OUTCOMES = ('success', 'failure', 'error', 'aborted')
+        self._journal.write(state)
 
 
 def _load_checkpoint(p: PolicyParams) -> tuple[Any, str, int]:
@@ -783,45 +698,6 @@ def _load_checkpoint(p: PolicyParams) -> tuple[Any, str, int]:
         raise ValueError(f'{p.checkpoint} takes {size} px observations, not {p.image_size}')
     greedy = load_policy(path, device=p.device, backend=p.backend)  # type: ignore[arg-type]
     return greedy, variant, size
-
-
-def _lock(journal: Path) -> int | None:
-    import fcntl
-
-    journal.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(journal.with_name(journal.name + '.lock'), os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        os.close(fd)
-        raise SessionLockedError(journal) from None
-    return fd
-
-
-def _read_journal(path: Path) -> dict[str, Any] | None:
-    try:
-        state = json.loads(path.read_text(encoding='utf-8'))
-    except FileNotFoundError:
-        return None
-    except (OSError, ValueError):
-        return {'episode_id': '', 'message': f'unreadable journal {path}'}
-    return state if isinstance(state, dict) else None
-
-
-def _clear_journal(path: Path) -> None:
-    path.unlink(missing_ok=True)
-
-
-def _percentiles(values: list[float]) -> dict[str, float | int | None]:
-    if not values:
-        return {'n': 0, 'p50': None, 'p99': None, 'mean': None}
-    arr = np.asarray(values)
-    return {
-        'n': int(arr.size),
-        'p50': float(np.percentile(arr, 50)),
-        'p99': float(np.percentile(arr, 99)),
-        'mean': float(arr.mean()),
-    }
 
 
 def _ms(value: float | None) -> str:
