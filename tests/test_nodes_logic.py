@@ -163,6 +163,7 @@ def test_server_serves_a_view_request_as_image_and_viewpoint_with_one_stamp(
     server, ports = _server(source)
     scene = source.scene('000001')
     server.on_view_request(m.view_request(5, episode_id='e1', step=0, scene_id='000001', index=40))
+    server.flush()  # served once the transport handed over what waited
     (image,), (vp,) = ports.take('image'), ports.take('viewpoint')
     assert not ports.sent
     assert m.stamp_ns(image) == m.stamp_ns(vp)
@@ -201,6 +202,7 @@ def test_server_serves_the_requested_index_of_a_next_view_with_unique_stamps(
                 requested_index=index,
             )
         )
+        server.flush()  # served once the transport handed over what waited
     vps = ports.take('viewpoint')
     assert [(v.step, v.index) for v in vps] == [(1, 7), (2, 8)]
     stamps = [m.stamp_ns(v) for v in vps]
@@ -217,18 +219,21 @@ def test_server_answers_bad_requests_with_an_error_event_and_no_image(
 ) -> None:
     server, ports = _server(source)
     server.on_view_request(m.view_request(1, episode_id='e9', step=3, scene_id=scene, index=index))
+    server.flush()  # served once the transport handed over what waited
     assert not ports.take('image') and not ports.take('viewpoint')
     (event,) = ports.take('episode')
     assert (event.event, event.episode_id, event.step, event.scene_id) == (m.ERROR, 'e9', 3, scene)
     assert reason in event.message
     assert ports.logged('error') and server.rejected == 1
     server.on_view_request(m.view_request(1, episode_id='e9', step=3, scene_id='000001', index=0))
+    server.flush()  # served once the transport handed over what waited
     assert len(ports.take('image')) == 1  # it carries on
 
 
 def test_server_answers_a_malformed_request_without_crashing(source: BopSceneSource) -> None:
     server, ports = _server(source)
     server.on_view_request(object())
+    server.flush()  # served once the transport handed over what waited
     (event,) = ports.take('episode')
     assert event.event == m.ERROR and 'malformed request' in event.message
     assert not ports.take('image')
@@ -261,6 +266,7 @@ def test_detector_scores_every_annotated_object_of_a_served_view(
     ports = RecordingPorts()
     detector = DetectorNode(DetectorParams(), ports, source=source)
     server.on_view_request(m.view_request(1, episode_id='e', step=2, scene_id='000001', index=60))
+    server.flush()  # served once the transport handed over what waited
     image, vp = served.take('image')[0], served.take('viewpoint')[0]
     for msg in (image, vp) if image_first else (vp, image):
         (detector.on_image if msg is image else detector.on_viewpoint)(msg)

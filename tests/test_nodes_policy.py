@@ -215,9 +215,21 @@ def test_an_error_from_the_server_ends_the_episode_without_a_second_error(
 ) -> None:
     policy, ports = _lone_policy(tmp_path, dataset)
     policy.tick()
-    (_, start), _ = ports.take()
+    (_, start), (_, request) = ports.take()
+    # a forged ERROR: the running episode and step, but it answers no request of the policy
     policy.on_episode(
         m.episode_event(1, m.ERROR, episode_id=start.episode_id, message='viewpoint_server: x')
+    )
+    assert not ports.sent and policy.running_episode == start.episode_id
+    assert policy.summary()['rejected'] == {'ERROR that answers no request of this policy': 1}
+    # the server's ERROR carries the request's stamp
+    policy.on_episode(
+        m.episode_event(
+            m.stamp_ns(request),
+            m.ERROR,
+            episode_id=start.episode_id,
+            message='viewpoint_server: x',
+        )
     )
     (_, nxt), _ = ports.take()
     assert nxt.event == m.START and policy.results[0].outcome == 'error'

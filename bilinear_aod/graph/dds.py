@@ -386,6 +386,8 @@ class Subscription:
         reader: DataReader,
         callback: Callable[[Any], None],
         raw: bool,
+        screen: Callable[[int], bool] | None = None,
+        on_undecodable: Callable[[Exception], None] | None = None,
     ) -> None:
         self._bus = bus
         self.topic = topic
@@ -401,7 +403,9 @@ class Subscription:
         self.received = 0
         """Samples handed to the callback so far."""
         self.rejected = 0
-        """Samples that could not be decoded (logged and dropped)."""
+        """Samples that could not be decoded, or that ``screen`` refused (dropped)."""
+        self._screen = screen
+        self._on_undecodable = on_undecodable
 
     @property
     def gid(self) -> bytes:
@@ -440,6 +444,9 @@ class Subscription:
             for payload, info in batch:
                 if not info.valid_data:
                     continue
+                if self._screen is not None and not self._screen(len(payload)):
+                    self.rejected += 1  # too large: not decoded
+                    continue
                 if self.raw:
                     item = payload
                 else:
@@ -447,7 +454,10 @@ class Subscription:
                         item = decode(payload, self.typename)
                     except WireError as exc:
                         self.rejected += 1
-                        _log.warning('dropped a sample on %s: %s', self.topic, exc)
+                        if self._on_undecodable is not None:
+                            self._on_undecodable(exc)
+                        else:
+                            _log.warning('dropped a sample on %s: %s', self.topic, exc)
                         continue
                 self.received += 1
                 handled += 1
@@ -638,6 +648,8 @@ class Bus:
         qos: QosProfile | None = None,
         raw: bool = False,
         depth: int | None = None,
+        screen: Callable[[int], bool] | None = None,
+        on_undecodable: Callable[[Exception], None] | None = None,
     ) -> Subscription:
         """Create a reader whose samples :meth:`spin` hands to ``callback``.
 
@@ -648,6 +660,10 @@ class Bus:
         :param raw: pass the undecoded payload (``bytes``, XCDR1 with header) to ``callback``.
         :param depth: the reader's history depth instead of the profile's (a node that takes
             bursts, e.g. the recorder).
+        :param screen: ``screen(nbytes)`` is asked before a sample is decoded; ``False``
+            drops it (the node's size bound; the node counts and logs it).
+        :param on_undecodable: called with the error for a sample that does not decode
+            (default: a warning on this module's logger).
         :return: the subscription.
         :raises UnknownTopicError: for a topic outside ``TOPICS`` without ``typename``.
         """
@@ -662,7 +678,9 @@ class Bus:
                 self._topic('rt' + ros_name, typename),
                 dds_qos(profile, _user_data(typename)),
             )
-            sub = Subscription(self, ros_name, typename, reader, callback, raw)
+            sub = Subscription(
+                self, ros_name, typename, reader, callback, raw, screen, on_undecodable
+            )
             self._waitset.attach(sub.condition)
             self._node.readers.append(sub)
             self._announce()

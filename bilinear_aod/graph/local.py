@@ -97,6 +97,8 @@ class LocalGraph:
         typename = topic_spec(topic).typename
         payload = encode(msg, typename) if self.wire else None
         for node, handler in self._handlers.get(topic, []):
+            if payload is not None and not node.accepts_payload(topic, len(payload)):
+                continue
             if node.RAW:
                 handler(payload if payload is not None else encode(msg, typename))
             else:
@@ -125,8 +127,11 @@ class LocalGraph:
             for node in ticking:
                 node.tick()
             idle = not self._queue
-            while self.step() and self.delivered - start < max_messages:
-                pass
+            while self._queue and self.delivered - start < max_messages:
+                while self.step() and self.delivered - start < max_messages:
+                    pass
+                for node in self.nodes:
+                    node.flush()
             if until() if until is not None else idle:
                 break
         return self.delivered - start

@@ -93,15 +93,25 @@ class NodeRun:
         self.publishers: dict[str, Publisher] = {}
         self.subscriptions: dict[str, Subscription] = {}
         ports = Ports(
-            publish=self._publish, log=self.log, matched=self._matched, namespace=bus.namespace
+            publish=self._publish,
+            log=self.log,
+            matched=self._matched,
+            namespace=bus.namespace,
+            acked=self._acked,
         )
         self.wiring = build_node(cls, params, ports)
         self.node = self.wiring.node
         self.wiring.connect(self._subscribe, self._advertise)
 
     def _subscribe(self, topic: str, handler: Callable[[Any], None]) -> None:
+        node = self.node
         self.subscriptions[topic] = self.bus.subscribe(
-            topic, handler, raw=self.wiring.raw, depth=self.wiring.subscription_depth
+            topic,
+            handler,
+            raw=self.wiring.raw,
+            depth=self.wiring.subscription_depth,
+            screen=lambda nbytes: node.accepts_payload(topic, nbytes),
+            on_undecodable=lambda exc: node.undecodable(topic, exc),
         )
 
     def _advertise(self, topic: str) -> None:
@@ -118,6 +128,10 @@ class NodeRun:
         sub = self.subscriptions.get(topic)
         return 0 if sub is None else sub.matched() - (topic in self.publishers)
 
+    def _acked(self, topic: str, timeout_s: float) -> bool:
+        pub = self.publishers.get(topic)
+        return pub is not None and pub.flush(timeout_s)
+
     def stop(self) -> None:
         """Make :meth:`spin` return (thread- and signal-safe)."""
         self._stop.set()
@@ -130,6 +144,7 @@ class NodeRun:
             self.bus.spin_once(node.tick_period_s)
             if self._stop.is_set():
                 break
+            node.flush()
             node.tick()
             if self.wiring.done:
                 break

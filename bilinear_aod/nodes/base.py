@@ -13,8 +13,16 @@ needs from :func:`build_node` (or :func:`wire` for a logic object it was handed)
   them) sees a ready node;
 - route :attr:`Ports.publish` to those publishers, and :attr:`Ports.matched` to their match
   counts;
+- ask :meth:`NodeLogic.accepts_payload` before decoding a sample (the node's size bounds)
+  and hand a sample that does not decode to :meth:`NodeLogic.undecodable`;
+- call :meth:`NodeLogic.flush` once it has handed over the messages that were waiting (after
+  each wake-up; after each message where the transport has no batches);
 - call :meth:`NodeLogic.tick` about every :attr:`NodeLogic.tick_period_s` seconds (timeouts,
   start-up), stop when :attr:`Wiring.done`, and call :meth:`NodeLogic.close` on shutdown.
+
+A node whose parameters are :class:`~bilinear_aod.nodes.guard.InputLimits` gets an
+:class:`~bilinear_aod.nodes.guard.InputGuard` (:attr:`NodeLogic.guard`): its handlers see only
+messages within those bounds, and what is dropped is counted and logged, rate-limited.
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ import traceback
 from typing import Any, ClassVar, Protocol
 
 from bilinear_aod.interfaces import NAMESPACE, QOS_DEPTH
+from bilinear_aod.nodes.guard import InputGuard, InputLimits
 
 __all__ = ['Logger', 'NodeLogic', 'Ports', 'RecordingPorts', 'Wiring', 'build_node', 'wire']
 
@@ -52,6 +61,11 @@ def _always_matched(kind: str, topic: str) -> int:
     return 1
 
 
+def _always_acked(topic: str, timeout_s: float) -> bool:
+    del topic, timeout_s
+    return True
+
+
 @dataclass
 class Ports:
     """A node's connections to the outside: publishing, clocks, logging, match counts."""
@@ -70,6 +84,10 @@ class Ports:
     namespace: str = NAMESPACE
     """The namespace the node's relative topic names resolve in (the recorder names its bag
     topics with it)."""
+    acked: Callable[[str, float], bool] = _always_acked
+    """``acked(topic, timeout_s)``: whether every reader matched with the node's publisher on
+    ``topic`` has acknowledged what it published, waiting up to ``timeout_s`` (reliable
+    QoS; the policy asks it of the recorder)."""
 
 
 class RecordingPorts(Ports):
@@ -167,6 +185,12 @@ class NodeLogic:
         self.params = params
         self.ports = ports
         self.log = ports.log
+        self.guard: InputGuard | None = (
+            InputGuard(self.NAME, params, ports.log, ports.monotonic)
+            if isinstance(params, InputLimits)
+            else None
+        )
+        """The checks of incoming messages (for parameters that are :class:`InputLimits`)."""
 
     def subscriptions(self) -> dict[str, Callable[[Any], None]]:
         """Relative topic name -> handler, for every topic it subscribes to."""
@@ -174,6 +198,30 @@ class NodeLogic:
 
     def tick(self) -> None:
         """Periodic work (timeouts, start-up); the default does nothing."""
+
+    def flush(self) -> None:
+        """Work on what the handlers queued (the transport calls it after handing over what
+        was waiting); the default does nothing."""
+
+    def accepts_payload(self, topic: str, nbytes: int) -> bool:
+        """Whether a sample of ``nbytes`` CDR bytes on ``topic`` may be decoded at all.
+
+        :param topic: relative topic name.
+        :param nbytes: the payload's length.
+        :return: ``False`` drops it (counted and logged by the guard).
+        """
+        return self.guard is None or self.guard.payload_ok(topic, nbytes)
+
+    def undecodable(self, topic: str, error: object) -> None:
+        """A sample on ``topic`` did not decode as its type: count and log it.
+
+        :param topic: relative topic name.
+        :param error: the decoder's error.
+        """
+        if self.guard is not None:
+            self.guard.undecodable(topic, error)
+        else:
+            self.log.warning(f'dropped a sample on {topic} that does not decode: {error}')
 
     @property
     def finished(self) -> bool:
@@ -244,6 +292,14 @@ def _guarded(node: NodeLogic, topic: str, handler: Handler) -> Handler:
     return call
 
 
+def _checked(checks: InputGuard, topic: str, handler: Handler) -> Handler:
+    def call(msg: Any) -> None:
+        if checks.check(topic, msg):
+            handler(msg)
+
+    return call
+
+
 def wire(node: NodeLogic, *, guard: bool = True) -> Wiring:
     """The wiring of a logic object.
 
@@ -253,6 +309,8 @@ def wire(node: NodeLogic, *, guard: bool = True) -> Wiring:
     :return: its wiring.
     """
     handlers = node.subscriptions()
+    if node.guard is not None:
+        handlers = {t: _checked(node.guard, t, h) for t, h in handlers.items()}
     if guard:
         handlers = {t: _guarded(node, t, h) for t, h in handlers.items()}
     return Wiring(

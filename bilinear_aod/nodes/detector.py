@@ -17,6 +17,7 @@ from typing import Any
 from bilinear_aod.detection import DetectorConfig, DetectorStub
 from bilinear_aod.interfaces import messages
 from bilinear_aod.nodes.base import NodeLogic, Ports
+from bilinear_aod.nodes.guard import InputGuard, InputLimits, clip
 from bilinear_aod.nodes.sources import check_source, open_dataset
 from bilinear_aod.paths import default_data_dir
 from bilinear_aod.scenes.source import BopSceneSource, UnknownViewError
@@ -27,8 +28,9 @@ _DEFAULT = DetectorConfig()
 
 
 @dataclass(frozen=True)
-class DetectorParams:
-    """Parameters of the detector stub node (the scoring ones are ``DetectorConfig``'s)."""
+class DetectorParams(InputLimits):
+    """Parameters of the detector stub node (the scoring ones are ``DetectorConfig``'s, the
+    bounds :class:`InputLimits`')."""
 
     source: str = 'bop'
     """Where the scenes' ground truth comes from: ``bop`` (the dataset folder ``data``) or
@@ -55,6 +57,7 @@ class DetectorParams:
     """Images or viewpoints kept while waiting for their partner; the oldest are dropped."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.max_pending < 1:
             raise ValueError(f'max_pending must be >= 1, got {self.max_pending}')
         check_source(self.source, self.scene_bag)
@@ -107,6 +110,16 @@ class DetectorNode(NodeLogic):
         """``image`` and ``viewpoint``."""
         return {'image': self.on_image, 'viewpoint': self.on_viewpoint}
 
+    @property
+    def checks(self) -> InputGuard:
+        """The checks of incoming messages and their counts."""
+        assert self.guard is not None  # DetectorParams are InputLimits
+        return self.guard
+
+    def tick(self) -> None:
+        """Log the rejections held back by the rate limit."""
+        self.checks.log.flush()
+
     def on_image(self, msg: Any) -> None:
         """Take an image; detect if its viewpoint is already here."""
         stamp = messages.stamp_ns(msg)
@@ -130,9 +143,10 @@ class DetectorNode(NodeLogic):
         while len(pending) > self.params.max_pending:
             pending.popitem(last=False)
             self.dropped += 1
-            self.log.warning(
+            self.checks.log.warning(
+                'unpaired',
                 f'dropped a message without its partner (more than {self.params.max_pending} '
-                'waiting)'
+                'waiting)',
             )
 
     def _detect(self, img: Any, vp: Any) -> None:
@@ -147,16 +161,19 @@ class DetectorNode(NodeLogic):
                 self._known[(scene.scene_id, index)] = found
         except UnknownViewError as exc:
             self.dropped += 1
-            self.log.error(
-                f'no detection for episode {vp.episode_id!r} step {vp.step}: {exc} (the '
-                'detector and the viewpoint server must read the same scenes)'
+            self.checks.log.error(
+                'unknown view',
+                f'no detection for episode {clip(vp.episode_id, 40)} step {vp.step}: '
+                f'{clip(exc, 200, quote=False)} (the detector and the viewpoint server must '
+                'read the same scenes)',
             )
             return
         height, width = int(img.height), int(img.width)
         if (height, width) != scene.image_shape:
-            self.log.warning(
+            self.checks.log.warning(
+                'image size',
                 f'image {width}x{height} does not have the size of scene {scene.scene_id} '
-                f'({scene.image_shape[1]}x{scene.image_shape[0]}); boxes are in scene pixels'
+                f'({scene.image_shape[1]}x{scene.image_shape[0]}); boxes are in scene pixels',
             )
         self.publish(
             'detection',

@@ -89,6 +89,9 @@ class RunningEpisode:
     """When the last NextView (or the start ViewRequest) was published (monotonic)."""
     view_timed: bool = False
     """Whether the awaited view's round trip has been timed."""
+    request_stamps: set[int] = field(default_factory=set)
+    """Header stamps of the requests published for the awaited step (what an ERROR from the
+    viewpoint server must answer)."""
 
     def identified(self) -> list[bool]:
         """Per target, whether it has been identified."""

@@ -86,9 +86,16 @@ def _field_docs(cls: type) -> dict[str, str]:
     return docs
 
 
+def _defined_in(cls: type, name: str) -> int:
+    """How far up the class's MRO a field is declared (its own: 0; inherited ones list last)."""
+    return next(
+        i for i, c in enumerate(cls.__mro__) if name in c.__dict__.get('__annotations__', {})
+    )
+
+
 @cache
 def param_specs(cls: type) -> tuple[ParamSpec, ...]:
-    """The parameters of a parameter dataclass, in field order.
+    """The parameters of a parameter dataclass: its own fields in order, then inherited ones.
 
     :param cls: the dataclass.
     :return: one :class:`ParamSpec` per field.
@@ -96,9 +103,12 @@ def param_specs(cls: type) -> tuple[ParamSpec, ...]:
         no default.
     """
     hints = typing.get_type_hints(cls)
-    docs = _field_docs(cls)
+    docs: dict[str, str] = {}
+    for base in reversed(cls.__mro__):  # fields a parameter class inherits keep their docs
+        if dataclasses.is_dataclass(base):
+            docs.update(_field_docs(base))
     specs = []
-    for f in dataclasses.fields(cls):
+    for f in sorted(dataclasses.fields(cls), key=lambda f: _defined_in(cls, f.name)):
         kind = hints[f.name]
         if kind not in PARAM_TYPES:
             raise TypeError(f'{cls.__name__}.{f.name}: {kind!r} is not a ROS parameter type')

@@ -68,6 +68,7 @@ from bilinear_aod.interfaces import messages
 from bilinear_aod.nodes.base import NodeLogic, Ports
 from bilinear_aod.nodes.episode import OUTCOMES, EpisodeResult, RunningEpisode, percentiles
 from bilinear_aod.nodes.errors import MissingCheckpointError
+from bilinear_aod.nodes.guard import InputGuard, InputLimits, clip
 from bilinear_aod.nodes.journal import SessionJournal
 from bilinear_aod.nodes.schedule import SCHEDULES, make_schedule
 from bilinear_aod.nodes.sources import check_source, open_dataset
@@ -93,8 +94,8 @@ BEHAVIOURS = ('checkpoint', 'oracle', 'random')
 
 
 @dataclass(frozen=True)
-class PolicyParams:
-    """Parameters of the policy node."""
+class PolicyParams(InputLimits):
+    """Parameters of the policy node (with the bounds of :class:`InputLimits`)."""
 
     behaviour: str = 'checkpoint'
     """``checkpoint`` (a trained Q-network, parameter ``checkpoint``), ``oracle`` or
@@ -150,6 +151,14 @@ class PolicyParams:
     """Seconds to wait after they appeared, so that their own discovery completes too."""
     wait_for_recorder: bool = True
     """Wait for a subscriber of ``/aod/episode`` (the recorder) before the first episode."""
+    require_recorder: bool = False
+    """Run an episode only while a recorder is matched on ``/aod/episode`` and acknowledges
+    the events: wait for one before each episode, and pause (not fail) when it disappears,
+    closing the episode in flight ABORTED and running it again once a recorder is back."""
+    recorder_ack_timeout_s: float = 1.0
+    """``require_recorder``: seconds the recorder has to acknowledge the last episode's events
+    before the next episode starts; a recorder that does not is taken as gone (a killed one
+    stays matched until its lease expires)."""
     exit_when_done: bool = False
     """Exit once the schedule is done (after logging the summary)."""
     journal: str = ''
@@ -166,6 +175,7 @@ class PolicyParams:
     """Torch CPU threads (0: torch's default)."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.behaviour not in BEHAVIOURS:
             raise ValueError(f'behaviour must be one of {", ".join(BEHAVIOURS)}')
         if self.backend not in ('auto', 'onnxruntime', 'eager'):
@@ -185,6 +195,8 @@ class PolicyParams:
             raise ValueError(f'variant must be one of {", ".join(VARIANTS)} or empty')
         if self.view_timeout_s <= 0 or self.startup_timeout_s < 0 or self.start_delay_s < 0:
             raise ValueError('view_timeout_s must be > 0, the start-up times >= 0')
+        if self.recorder_ack_timeout_s <= 0:
+            raise ValueError('recorder_ack_timeout_s must be > 0')
 
     def journal_path(self) -> Path:
         """The journal file in use."""
@@ -252,8 +264,15 @@ class PolicyNode(NodeLogic):
         """Per step: NextView (or ViewRequest) published -> the next NextView published."""
         self._journal = SessionJournal(params.journal_path())
         self._next = 0
+        self._started = 0
         self._run: RunningEpisode | None = None
         self._images: OrderedDict[int, Any] = OrderedDict()
+        self._detections: OrderedDict[int, Any] = OrderedDict()
+        self.pauses = 0
+        """Times the policy paused for want of a recorder (``require_recorder``)."""
+        self.paused_s = 0.0
+        """Seconds spent paused for want of a recorder."""
+        self._paused_at: float | None = None
         self._state = 'waiting'
         self._waiting_since = ports.monotonic()
         self._ready_at = 0.0
@@ -323,9 +342,16 @@ class PolicyNode(NodeLogic):
             need.append(('pub', 'episode'))
         return all(m(kind, topic) >= 1 for kind, topic in need)
 
+    @property
+    def checks(self) -> InputGuard:
+        """The checks of incoming messages and their counts (every policy has them)."""
+        assert self.guard is not None  # PolicyParams are InputLimits
+        return self.guard
+
     def tick(self) -> None:
-        """Start-up, then timeouts."""
+        """Start-up, the recorder's presence, then timeouts."""
         now = self.ports.monotonic()
+        self.checks.log.flush()
         if self._state == 'waiting':
             ready = self._peers_ready()
             if not ready and now - self._waiting_since >= self.params.startup_timeout_s:
@@ -337,20 +363,35 @@ class PolicyNode(NodeLogic):
             if ready:
                 self._state = 'settling'
                 self._ready_at = now
+        if self._state == 'paused':
+            if not self._recorder_present(0.0):
+                return
+            self.paused_s += now - (self._paused_at or now)
+            self._paused_at = None
+            self.log.warning('policy: a recorder is matched on episode again: resuming')
+            self._state, self._ready_at = 'settling', now
         if self._state == 'settling' and now - self._ready_at >= self.params.start_delay_s:
+            first = self._next == 0 and self._run is None
             self._state = 'running'
-            self._close_dead_session()
+            if first:
+                self._close_dead_session()
             self._start_next()
             return
         run = self._run
-        if self._state != 'running' or run is None or now < run.deadline:
+        if self._state != 'running' or run is None:
+            return
+        if self.params.require_recorder and self.ports.matched('pub', 'episode') < 1:
+            self._pause('the recorder disappeared in the middle of an episode')
+            return
+        if now < run.deadline:
             return
         if not run.retried:
             run.retried = True
+            run.clear_step()  # the second answer must be able to complete the step
             run.deadline = now + self.params.view_timeout_s
             self.log.warning(
-                f'{run.episode_id}: no view for step {run.step} within '
-                f'{self.params.view_timeout_s:g} s; requesting it again'
+                f'{run.episode_id}: no complete view (image, viewpoint and detection) for '
+                f'step {run.step} within {self.params.view_timeout_s:g} s; requesting it again'
             )
             self._request(run, run.step, run.expected)
             return
@@ -360,6 +401,28 @@ class PolicyNode(NodeLogic):
             f'{self.params.view_timeout_s:g} s, asked twice',
         )
         self._start_next()
+
+    # -- the recorder ------------------------------------------------------------------------
+
+    def _recorder_present(self, ack_timeout_s: float) -> bool:
+        """Whether a recorder is matched on ``episode`` and has acknowledged what was sent."""
+        if not self.params.require_recorder:
+            return True
+        if self.ports.matched('pub', 'episode') < 1:
+            return False
+        return self.ports.acked('episode', ack_timeout_s)
+
+    def _pause(self, why: str) -> None:
+        """Stop running episodes until a recorder is back; re-run the one in flight."""
+        self.pauses += 1
+        self._paused_at = self.ports.monotonic()
+        self._state = 'paused'
+        text = f'policy: {why}: pausing until a recorder is matched on episode'
+        if self._run is not None:
+            self._next -= 1  # its plan runs again, under a new episode id
+            self._end_abnormally(messages.ABORTED, f'{text}; this episode will run again')
+        else:
+            self.log.warning(text)
 
     def _close_dead_session(self) -> None:
         state = self._journal.read()
@@ -392,10 +455,14 @@ class PolicyNode(NodeLogic):
 
     def _start_next(self) -> None:
         while self._next < len(self.schedule):
+            if not self._recorder_present(self.params.recorder_ack_timeout_s):
+                self._pause('no recorder matched on episode, or it did not acknowledge the events')
+                return
             plan = self.schedule[self._next]
             self._next += 1
+            self._started += 1
             task = self._task(plan.scene_id, plan.targets)
-            run = RunningEpisode(plan, f'{self.session}-{self._next:05d}', task)
+            run = RunningEpisode(plan, f'{self.session}-{self._started:05d}', task)
             run.view = run.expected = plan.start_view
             run.views = [plan.start_view]
             self._run = run
@@ -416,10 +483,12 @@ class PolicyNode(NodeLogic):
         if step == 0:
             run.cycle_at = now
         run.deadline = now + self.params.view_timeout_s
+        stamp = self.ports.now_ns()
+        run.request_stamps.add(stamp)
         self.publish(
             'view_request',
             messages.view_request(
-                self.ports.now_ns(),
+                stamp,
                 episode_id=run.episode_id,
                 step=step,
                 scene_id=run.plan.scene_id,
@@ -441,7 +510,7 @@ class PolicyNode(NodeLogic):
         return messages.episode_event(self.ports.now_ns(), event, **values)
 
     def on_image(self, msg: Any) -> None:
-        """Keep an image until its viewpoint names it."""
+        """Keep an image until its viewpoint names it (the guard dropped malformed ones)."""
         stamp = messages.stamp_ns(msg)
         run = self._run
         waiting = run is not None and run.viewpoint is not None and run.image is None
@@ -460,14 +529,17 @@ class PolicyNode(NodeLogic):
         if run is None or run.viewpoint is not None:
             return
         if int(msg.index) != run.expected or msg.scene_id != run.plan.scene_id:
-            self.log.error(
-                f'{run.episode_id}: step {run.step} served view {msg.scene_id}/{msg.index}, '
-                f'expected {run.plan.scene_id}/{run.expected}'
+            self.checks.reject(
+                'view that was not asked for',
+                f'a viewpoint for {run.episode_id} step {run.step}: view '
+                f'{clip(msg.scene_id, 40)}/{msg.index}, expected '
+                f'{run.plan.scene_id}/{run.expected}',
             )
             return
         run.viewpoint = msg
         run.image = self._images.pop(messages.stamp_ns(msg), None)
         self._time_view(run)
+        self._match_detection(run)
         self._advance()
 
     def _time_view(self, run: RunningEpisode) -> None:
@@ -476,18 +548,55 @@ class PolicyNode(NodeLogic):
             self.view_latency_s.append(self.ports.monotonic() - run.requested_at)
 
     def on_detection(self, msg: Any) -> None:
-        """Take the detection of the awaited view."""
+        """Keep a detection of the awaited step until the viewpoint it answers is here.
+
+        A detection counts only if it answers the view this policy received for the step:
+        the viewpoint's header stamp (which the image shares) and its view index.
+        """
         run = self._awaited(msg)
-        if run is not None and run.detection is None:
-            run.detection = msg
-            self._advance()
+        if run is None:
+            return
+        self._detections[messages.stamp_ns(msg)] = msg
+        while len(self._detections) > 8:
+            _, old = self._detections.popitem(last=False)
+            self._reject_detection(old)
+        self._match_detection(run)
+        self._advance()
+
+    def _match_detection(self, run: RunningEpisode) -> None:
+        if run.viewpoint is None or run.detection is not None:
+            return
+        det = self._detections.pop(messages.stamp_ns(run.viewpoint), None)
+        if det is None:
+            return
+        if int(det.view_index) != run.expected or det.scene_id != run.plan.scene_id:
+            self._reject_detection(det)
+            return
+        run.detection = det
+
+    def _reject_detection(self, det: Any) -> None:
+        self.checks.reject(
+            'detection that answers no view of this policy',
+            f'a detection for {clip(det.episode_id, 40)} step {det.step}, view '
+            f'{clip(det.scene_id, 40)}/{det.view_index}, stamp {messages.stamp_ns(det)}',
+        )
 
     def on_episode(self, msg: Any) -> None:
-        """End the running episode when the viewpoint server reports an error for it."""
+        """End the running episode when the viewpoint server reports an error for it.
+
+        The ERROR counts only if it answers a request this policy published for the awaited
+        step (the server stamps its ERROR with the request's header stamp).
+        """
         run = self._run
         if run is None or int(msg.event) != messages.ERROR or msg.episode_id != run.episode_id:
             return
-        self.log.error(f'{run.episode_id}: {msg.message}')
+        if int(msg.step) != run.step or messages.stamp_ns(msg) not in run.request_stamps:
+            self.checks.reject(
+                'ERROR that answers no request of this policy',
+                f'an ERROR for {run.episode_id} step {msg.step}: {clip(msg.message)}',
+            )
+            return
+        self.log.error(f'{run.episode_id}: {clip(msg.message, 300)}')
         self._finish(run, 'error', msg.message)
         self._start_next()
 
@@ -546,14 +655,20 @@ class PolicyNode(NodeLogic):
         run.step, run.expected = step + 1, target
         run.clear_step()
         run.retried = False
+        for stamp, det in list(self._detections.items()):
+            if det.episode_id == run.episode_id and int(det.step) == step:
+                del self._detections[stamp]  # a second answer for the completed step
+                self._reject_detection(det)
         if step > 0:
             self.cycle_s.append(now - run.cycle_at)
         run.cycle_at = run.requested_at = now
         run.deadline = now + self.params.view_timeout_s
+        stamp = self.ports.now_ns()
+        run.request_stamps = {stamp}
         self.publish(
             'next_view',
             messages.next_view(
-                self.ports.now_ns(),
+                stamp,
                 episode_id=run.episode_id,
                 step=step + 1,
                 scene_id=run.plan.scene_id,
@@ -620,6 +735,9 @@ class PolicyNode(NodeLogic):
             'variant': self.config.variant,
             'episodes': len(self.results),
             'scheduled': len(self.schedule),
+            'rejected': dict(sorted(self.checks.rejected.items())),
+            'recorder_pauses': self.pauses,
+            'paused_s': self.paused_s,
             'counted': len(counted),
             'outcomes': outcomes,
             'sr': figures.sr,

@@ -8,18 +8,27 @@ index, elevation, azimuth and source image id. Stamps are unique and increasing 
 process, so that an image is tied to exactly one viewpoint.
 
 A request it cannot serve (unknown scene, index outside the grid, a malformed message) gets a
-logged error and an ``EpisodeEvent`` ``ERROR`` naming the episode and the reason; nothing is
-published on ``/aod/image``, so nobody sees a stale image.
+logged error and an ``EpisodeEvent`` ``ERROR`` naming the episode and the reason, with the
+request's header stamp (what the policy ties it to); nothing is published on ``/aod/image``,
+so nobody sees a stale image. Strings of a request are clipped in the log and the ERROR.
+
+Requests are queued per policy session (the prefix of the episode id) and served once the
+transport has handed over what was waiting (:meth:`ViewpointServer.flush`): one request of
+each session in turn, oldest first, so that a flood of one session's requests (or of forged
+ones) does not starve another's. At most ``max_queued`` requests wait; past that the oldest
+of the longest queue is dropped, counted (:attr:`ViewpointServer.dropped`) and logged.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 from bilinear_aod.interfaces import messages
 from bilinear_aod.nodes.base import NodeLogic, Ports
+from bilinear_aod.nodes.guard import InputGuard, InputLimits, clip, session_of
 from bilinear_aod.nodes.sources import open_source
 from bilinear_aod.paths import default_data_dir
 from bilinear_aod.scenes.source import SceneSource, UnknownViewError
@@ -28,8 +37,8 @@ __all__ = ['ViewpointServer', 'ViewpointServerParams']
 
 
 @dataclass(frozen=True)
-class ViewpointServerParams:
-    """Parameters of the viewpoint server."""
+class ViewpointServerParams(InputLimits):
+    """Parameters of the viewpoint server (with the bounds of :class:`InputLimits`)."""
 
     source: str = 'bop'
     """Scene source: ``bop`` (a BOP / T-LESS dataset folder, parameter ``data``) or ``bag`` (a
@@ -41,8 +50,14 @@ class ViewpointServerParams:
     """Scene bag folder for ``source=bag`` (every view as ``/aod/image`` + ``/aod/viewpoint``)."""
     frame_id: str = 'camera'
     """``header.frame_id`` of the images and viewpoints."""
+    max_queued: int = 10000
+    """Requests kept waiting to be served; past that the oldest of the longest session queue
+    is dropped (counted and logged)."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.max_queued < 1:
+            raise ValueError(f'max_queued must be >= 1, got {self.max_queued}')
         if self.source not in ('bop', 'bag'):
             raise ValueError(f"source must be 'bop' or 'bag', got {self.source!r}")
         if self.source == 'bag' and not self.scene_bag:
@@ -61,6 +76,7 @@ class ViewpointServer(NodeLogic):
     NAME = 'viewpoint_server'
     PARAMS = ViewpointServerParams
     PUBLISHES = ('image', 'viewpoint', 'episode')
+    SUBSCRIPTION_DEPTH = 1000  # a burst waits in the reader, not overwritten, until flush
     tick_period_s = 1.0
 
     def __init__(
@@ -74,6 +90,10 @@ class ViewpointServer(NodeLogic):
         """Views served so far."""
         self.rejected = 0
         """Requests answered with an error."""
+        self.dropped = 0
+        """Requests dropped unserved because more than ``max_queued`` were waiting."""
+        self._queues: dict[str, deque[tuple[Any, str, str]]] = {}
+        self._queued = 0
         self._last_stamp = 0
         self.log.info(
             f'serving {len(self.source.scene_ids())} scenes: {", ".join(self.source.scene_ids())}'
@@ -88,13 +108,55 @@ class ViewpointServer(NodeLogic):
         self._last_stamp = max(self.ports.now_ns(), self._last_stamp + 1)
         return self._last_stamp
 
+    @property
+    def checks(self) -> InputGuard:
+        """The checks of incoming requests and their counts."""
+        assert self.guard is not None  # ViewpointServerParams are InputLimits
+        return self.guard
+
     def on_view_request(self, msg: Any) -> None:
-        """Serve a ``ViewRequest``."""
-        self._serve(msg, 'index', 'view_request')
+        """Queue a ``ViewRequest``."""
+        self._queue(msg, 'index', 'view_request')
 
     def on_next_view(self, msg: Any) -> None:
-        """Serve the view a ``NextView`` asks for."""
-        self._serve(msg, 'requested_index', 'next_view')
+        """Queue the view a ``NextView`` asks for."""
+        self._queue(msg, 'requested_index', 'next_view')
+
+    @property
+    def queued(self) -> int:
+        """Requests waiting to be served."""
+        return self._queued
+
+    def _queue(self, msg: Any, index_field: str, topic: str) -> None:
+        session = session_of(str(getattr(msg, 'episode_id', '')))
+        self._queues.setdefault(session, deque()).append((msg, index_field, topic))
+        self._queued += 1
+        if self._queued > self.params.max_queued:
+            longest = max(self._queues, key=lambda k: len(self._queues[k]))
+            old, _, old_topic = self._queues[longest].popleft()
+            self._queued -= 1
+            self.dropped += 1
+            self.checks.reject(
+                'request dropped unserved',
+                f'a request on {old_topic} of session {clip(longest, 40)} (episode '
+                f'{clip(getattr(old, "episode_id", ""), 40)}): more than '
+                f'{self.params.max_queued} waiting',
+            )
+
+    def flush(self) -> None:
+        """Serve what is queued: one request of each session in turn, oldest first."""
+        while self._queued:
+            for session in list(self._queues):
+                waiting = self._queues[session]
+                msg, index_field, topic = waiting.popleft()
+                self._queued -= 1
+                if not waiting:
+                    del self._queues[session]
+                self._serve(msg, index_field, topic)
+
+    def tick(self) -> None:
+        """Log the rejections held back by the rate limit."""
+        self.checks.log.flush()
 
     def _serve(self, msg: Any, index_field: str, topic: str) -> None:
         episode_id = str(getattr(msg, 'episode_id', ''))
@@ -104,10 +166,11 @@ class ViewpointServer(NodeLogic):
             index = int(getattr(msg, index_field))
             view = self.source.view(scene_id, index)
         except UnknownViewError as exc:
-            self._reject(episode_id, scene_id, msg, f'{topic}: {exc}')
+            self._reject(episode_id, scene_id, msg, f'{topic}: {clip(exc, 200, quote=False)}')
             return
         except (AttributeError, TypeError, ValueError) as exc:
-            self._reject(episode_id, scene_id, msg, f'{topic}: malformed request: {exc}')
+            reason = f'{topic}: malformed request: {clip(exc, 200, quote=False)}'
+            self._reject(episode_id, scene_id, msg, reason)
             return
         stamp = self._stamp()
         frame = self.params.frame_id
@@ -130,18 +193,22 @@ class ViewpointServer(NodeLogic):
 
     def _reject(self, episode_id: str, scene_id: str, msg: Any, reason: str) -> None:
         self.rejected += 1
-        who = f'episode {episode_id!r}' if episode_id else 'a teleoperation request'
-        self.log.error(f'cannot serve {who}: {reason}')
+        who = f'episode {clip(episode_id, 40)}' if episode_id else 'a teleoperation request'
+        self.checks.log.error('request it cannot serve', f'cannot serve {who}: {reason}')
         step = getattr(msg, 'step', 0)
         index = getattr(msg, 'requested_index', getattr(msg, 'index', 0))
         try:
             step, index = int(step), int(index)
         except (TypeError, ValueError):
             step, index = 0, 0
+        try:  # the ERROR answers this request: the policy ties it by the request's stamp
+            stamp = messages.stamp_ns(msg)
+        except (AttributeError, TypeError, ValueError):
+            stamp = self._stamp()
         self.publish(
             'episode',
             messages.episode_event(
-                self._stamp(),
+                stamp,
                 messages.ERROR,
                 episode_id=episode_id,
                 scene_id=scene_id,

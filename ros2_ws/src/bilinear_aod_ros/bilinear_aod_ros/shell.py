@@ -19,10 +19,13 @@ The rclpy shell around a ``bilinear_aod.nodes`` logic class, shared by the four 
 (its default, and its docstring as the ``ParameterDescriptor`` description), builds the
 dataclass from the values and the logic with ``bilinear_aod.nodes.build_node``, creates the
 subscriptions and publishers its wiring asks for (``raw=True`` for the recorder, which wants
-the CDR bytes), converts messages with :mod:`bilinear_aod_ros.convert`, and calls the logic's
+the CDR bytes; raw too for a node with input bounds, which are checked on the CDR bytes before
+``rclpy.serialization.deserialize_message``), converts messages with
+:mod:`bilinear_aod_ros.convert`, calls the logic's ``flush`` after each message and its
 ``tick`` from a timer. :func:`main` is the Jazzy ``main()``.
 """
 
+import functools
 import signal
 
 from bilinear_aod.interfaces import NAMESPACE, QOS_DEPTH
@@ -32,8 +35,10 @@ from bilinear_aod.nodes.params import build_params, param_specs
 from bilinear_aod_ros.convert import from_ros, ros_class, to_ros
 from rcl_interfaces.msg import ParameterDescriptor
 import rclpy
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 
 __all__ = ['LogicNode', 'main']
@@ -52,12 +57,14 @@ class LogicNode(Node):
             values[spec.name] = self.get_parameter(spec.name).value
         params = build_params(logic_cls.PARAMS, values, self.get_name())
         self._publishers_by_topic = {}
+        self._subscribed = set()
         ports = Ports(
             publish=self._publish,
             log=self.get_logger(),
             now_ns=lambda: self.get_clock().now().nanoseconds,
             matched=self._matched,
             namespace=self.get_namespace(),
+            acked=self._acked,
         )
         self.wiring = build_node(logic_cls, params, ports)
         self.logic = self.wiring.node
@@ -66,10 +73,27 @@ class LogicNode(Node):
 
     def _subscribe(self, name, handler):
         typename = topic_spec(name).typename
-        raw = self.wiring.raw
-        callback = handler if raw else (lambda msg: handler(from_ros(msg, typename)))
+        # a node with input bounds takes the CDR bytes: their size is checked before decoding
+        raw = self.wiring.raw or self.logic.guard is not None
+        callback = functools.partial(self._deliver, name, typename, handler)
         depth = self.wiring.subscription_depth
         self.create_subscription(ros_class(typename), name, callback, depth, raw=raw)
+        self._subscribed.add(name)
+
+    def _deliver(self, name, typename, handler, msg):
+        logic = self.logic
+        if self.wiring.raw:
+            handler(msg)
+        elif logic.guard is None:
+            handler(from_ros(msg, typename))
+        elif logic.accepts_payload(name, len(msg)):
+            try:
+                decoded = deserialize_message(msg, ros_class(typename))
+            except Exception as exc:  # noqa: B902 - rclpy raises several kinds
+                logic.undecodable(name, exc)
+            else:
+                handler(from_ros(decoded, typename))
+        logic.flush()
 
     def _advertise(self, name):
         self._publishers_by_topic[name] = self.create_publisher(
@@ -80,13 +104,18 @@ class LogicNode(Node):
         self._publishers_by_topic[name].publish(to_ros(msg, topic_spec(name).typename))
 
     def _matched(self, kind, name):
-        full = self.resolve_topic_name(name)
         if kind == 'pub':
-            infos = self.get_subscriptions_info_by_topic(full)
-        else:
-            infos = self.get_publishers_info_by_topic(full)
+            # the readers matched with this writer now (the recorder's presence); rcl counts
+            # the node's own reader of the topic too
+            pub = self._publishers_by_topic.get(name)
+            return 0 if pub is None else pub.get_subscription_count() - (name in self._subscribed)
+        infos = self.get_publishers_info_by_topic(self.resolve_topic_name(name))
         me = (self.get_name(), self.get_namespace())
         return sum((i.node_name, i.node_namespace) != me for i in infos)
+
+    def _acked(self, name, timeout_s):
+        pub = self._publishers_by_topic.get(name)
+        return pub is not None and pub.wait_for_all_acked(Duration(seconds=timeout_s))
 
     def _tick(self):
         self.logic.tick()
