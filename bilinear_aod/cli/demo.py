@@ -42,7 +42,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         'over Cyclone DDS (wire-compatible with ROS 2 Jazzy; ROS_DOMAIN_ID when set, else a '
         'free private domain), run one episode from every start view of the unseen scenes, '
         'record the bag under bags/demo-<time>/ and print success rate and average path '
-        'length beside the oracle, random and image-blind baselines.',
+        'length beside the oracle, random and image-blind baselines. The nodes discover '
+        'each other on this host only (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless it is '
+        'set: nothing off this host can inject into the run; set it to SUBNET, or name peers '
+        'in ROS_STATIC_PEERS, to watch the graph from another machine). A pinned '
+        'ROS_DOMAIN_ID that already carries a graph under the same namespace is refused.',
     )
     p.add_argument(
         '--behaviour',
@@ -88,6 +92,18 @@ def _print_table(result: dict[str, Any]) -> None:
             f'| {row["policy"]} | {row["where"]} | {count} | {fmt(row["sr"], ".1%")} | '
             f'{fmt(row["apl"], ".2f")} | {fmt(row["apl_all"], ".2f")} |'
         )
+    print(
+        f'\nsession {result["session"]}: {result["episodes_run"]} episodes run, '
+        f'{result["episodes_recorded"]} recorded; {result["recorder_pauses"]} pauses for want '
+        f'of a recorder; discovery {result["discovery_range"]}'
+    )
+    for row in result['other_sessions']:
+        print(
+            f"not this run's: {row['episodes']} episodes of session {row['session']!r} "
+            f'(policy {row["policy"]!r}) in the bag, left out of the table'
+        )
+    if result['rejected']:
+        print(f'dropped by the policy: {result["rejected"]}')
     cycle = result['policy_summary']['latency_s']['step_cycle']
     print(
         f'\nbag: {result["bag"]} ({"intact" if result["bag_ok"] else "DAMAGED"}); '

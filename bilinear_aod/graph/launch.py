@@ -12,7 +12,7 @@ nobody on this host uses.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 import os
 from pathlib import Path
@@ -29,7 +29,7 @@ import yaml
 from bilinear_aod.graph.runner import node_class
 from bilinear_aod.interfaces import NAMESPACE
 
-__all__ = ['GraphLauncher', 'NodeProcess', 'free_domain', 'process_children']
+__all__ = ['GraphLauncher', 'NodeProcess', 'free_domain', 'graph_running', 'process_children']
 
 _PR_SET_PDEATHSIG = 1
 
@@ -239,6 +239,35 @@ class GraphLauncher:
         return [n.pid for n in self.nodes.values()]
 
 
+def _heard(
+    domain_id: int, builtin_topic: str, listen_s: float, seen: Callable[[Any, bytes], bool]
+) -> bool:
+    """Listen on a domain's built-in topic for ``listen_s``; whether ``seen(sample, own_guid)``."""
+    from cyclonedds import builtin
+    from cyclonedds.domain import Domain, DomainParticipant
+
+    from bilinear_aod.graph.dds import _env_discovery_range, _env_static_peers, discovery_config
+
+    config = discovery_config(
+        _env_discovery_range(), _env_static_peers(), tag=f'aod_probe_{os.getpid()}'
+    )
+    domain = Domain(domain_id, config) if config else None
+    participant = DomainParticipant(domain_id)
+    try:
+        reader = builtin.BuiltinDataReader(participant, getattr(builtin, builtin_topic))
+        own = participant.guid
+        deadline = time.monotonic() + listen_s
+        while time.monotonic() < deadline:
+            time.sleep(0.05)
+            if any(seen(s, own) for s in reader.read(N=256)):
+                return True
+        return False
+    finally:
+        participant.__del__()
+        if domain is not None:
+            domain.__del__()
+
+
 def free_domain(
     candidates: Iterable[int] | None = None, *, listen_s: float = 0.5, seed: int | None = None
 ) -> int:
@@ -252,35 +281,32 @@ def free_domain(
     :return: the first domain where nobody was seen.
     :raises RuntimeError: when every candidate is in use.
     """
-    from cyclonedds.builtin import BuiltinDataReader, BuiltinTopicDcpsParticipant
-    from cyclonedds.domain import Domain, DomainParticipant
-
-    from bilinear_aod.graph.dds import _env_discovery_range, _env_static_peers, discovery_config
-
     order = list(candidates) if candidates is not None else list(range(1, 201))
     if candidates is None:
         random.Random(seed).shuffle(order)
-    config = discovery_config(
-        _env_discovery_range(), _env_static_peers(), tag=f'aod_probe_{os.getpid()}'
-    )
     for domain_id in order[:50]:
-        domain = Domain(domain_id, config) if config else None
-        participant = DomainParticipant(domain_id)
-        try:
-            reader = BuiltinDataReader(participant, BuiltinTopicDcpsParticipant)
-            own = participant.guid
-            deadline = time.monotonic() + listen_s
-            busy = False
-            while time.monotonic() < deadline and not busy:
-                time.sleep(0.05)
-                busy = any(s.key != own for s in reader.read(N=64))
-        finally:
-            participant.__del__()
-            if domain is not None:
-                domain.__del__()
-        if not busy:
+        other = _heard(
+            domain_id, 'BuiltinTopicDcpsParticipant', listen_s, lambda s, own: s.key != own
+        )
+        if not other:
             return domain_id
     raise RuntimeError(f'no free DDS domain among {order[:50]}: set ROS_DOMAIN_ID')
+
+
+def graph_running(domain_id: int, namespace: str = NAMESPACE, *, listen_s: float = 1.0) -> bool:
+    """Whether a graph already runs on a domain under a namespace (a writer of its episodes).
+
+    :param domain_id: the DDS domain.
+    :param namespace: the graph's namespace.
+    :param listen_s: seconds to listen for its endpoints.
+    :return: whether some participant writes ``<namespace>/episode`` there.
+    """
+    from bilinear_aod.graph.dds import resolve_topic
+
+    name = 'rt' + resolve_topic('episode', namespace)
+    return _heard(
+        domain_id, 'BuiltinTopicDcpsPublication', listen_s, lambda s, _own: s.topic_name == name
+    )
 
 
 def process_children(pid: int) -> list[int]:

@@ -120,6 +120,14 @@ class DetectorNode(NodeLogic):
         """Log the rejections held back by the rate limit."""
         self.checks.log.flush()
 
+    def close(self) -> None:
+        """Log what was held back by the rate limit, and the counts."""
+        self.checks.log.flush(everything=True)
+        self.log.info(
+            f'published {self.detections} detections, dropped {self.dropped}; '
+            f'rejected: {dict(sorted(self.checks.rejected.items()))}'
+        )
+
     def on_image(self, msg: Any) -> None:
         """Take an image; detect if its viewpoint is already here."""
         stamp = messages.stamp_ns(msg)

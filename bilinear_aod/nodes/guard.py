@@ -135,11 +135,14 @@ class RateLimitedLog:
         self._last[kind] = now
         return True
 
-    def flush(self) -> None:
-        """Log the counts held back for longer than the period (call it from a tick)."""
+    def flush(self, *, everything: bool = False) -> None:
+        """Log the counts held back for longer than the period (call it from a tick).
+
+        :param everything: log every count held back, however recent (on shutdown).
+        """
         now = self._clock()
         for kind, held in list(self._held.items()):
-            if now - self._last.get(kind, now) >= self.period_s:
+            if everything or now - self._last.get(kind, now) >= self.period_s:
                 self._log.warning(f'{held} more rejected: {kind}')
                 self._last[kind] = now
                 del self._held[kind]

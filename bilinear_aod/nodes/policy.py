@@ -68,7 +68,7 @@ from bilinear_aod.interfaces import messages
 from bilinear_aod.nodes.base import NodeLogic, Ports
 from bilinear_aod.nodes.episode import OUTCOMES, EpisodeResult, RunningEpisode, percentiles
 from bilinear_aod.nodes.errors import MissingCheckpointError
-from bilinear_aod.nodes.guard import InputGuard, InputLimits, clip
+from bilinear_aod.nodes.guard import InputGuard, InputLimits, clip, session_of
 from bilinear_aod.nodes.journal import SessionJournal
 from bilinear_aod.nodes.schedule import SCHEDULES, make_schedule
 from bilinear_aod.nodes.sources import check_source, open_dataset
@@ -273,6 +273,7 @@ class PolicyNode(NodeLogic):
         self.paused_s = 0.0
         """Seconds spent paused for want of a recorder."""
         self._paused_at: float | None = None
+        self._own_errors: set[int] = set()
         self._state = 'waiting'
         self._waiting_since = ports.monotonic()
         self._ready_at = 0.0
@@ -527,6 +528,7 @@ class PolicyNode(NodeLogic):
         """Take the viewpoint of the awaited view."""
         run = self._awaited(msg)
         if run is None or run.viewpoint is not None:
+            self._unasked('viewpoint', msg)
             return
         if int(msg.index) != run.expected or msg.scene_id != run.plan.scene_id:
             self.checks.reject(
@@ -555,6 +557,7 @@ class PolicyNode(NodeLogic):
         """
         run = self._awaited(msg)
         if run is None:
+            self._unasked('detection', msg)
             return
         self._detections[messages.stamp_ns(msg)] = msg
         while len(self._detections) > 8:
@@ -588,7 +591,10 @@ class PolicyNode(NodeLogic):
         step (the server stamps its ERROR with the request's header stamp).
         """
         run = self._run
-        if run is None or int(msg.event) != messages.ERROR or msg.episode_id != run.episode_id:
+        if int(msg.event) != messages.ERROR or messages.stamp_ns(msg) in self._own_errors:
+            return
+        if run is None or msg.episode_id != run.episode_id:
+            self._unasked('ERROR', msg)
             return
         if int(msg.step) != run.step or messages.stamp_ns(msg) not in run.request_stamps:
             self.checks.reject(
@@ -599,6 +605,19 @@ class PolicyNode(NodeLogic):
         self.log.error(f'{run.episode_id}: {clip(msg.message, 300)}')
         self._finish(run, 'error', msg.message)
         self._start_next()
+
+    def _unasked(self, what: str, msg: Any) -> None:
+        """Count an answer naming this session's episode that answers nothing awaited now.
+
+        Answers for other sessions' episodes are theirs (another policy on the graph) and
+        pass unremarked; one for an episode of this session is late (after a retry) or forged.
+        """
+        if session_of(str(msg.episode_id)) != self.session:
+            return
+        self.checks.reject(
+            f'{what} that answers nothing this policy awaits',
+            f'a {what} for {clip(msg.episode_id, 40)} step {msg.step}',
+        )
 
     def _awaited(self, msg: Any) -> RunningEpisode | None:
         run = self._run
@@ -696,7 +715,9 @@ class PolicyNode(NodeLogic):
         if run is None:
             return
         self.log.error(f'{run.episode_id}: {message}')
-        self.publish('episode', self._event(event, run, message=message))
+        closing = self._event(event, run, message=message)
+        self._own_errors.add(messages.stamp_ns(closing))  # it comes back on our own reader
+        self.publish('episode', closing)
         self._finish(run, 'error' if event == messages.ERROR else 'aborted', message)
 
     def _finish(self, run: RunningEpisode, outcome: str, message: str = '') -> None:
@@ -778,6 +799,9 @@ class PolicyNode(NodeLogic):
         self._closed = True
         if self._run is not None:
             self._end_abnormally(messages.ABORTED, 'policy: shut down in the middle of an episode')
+        self.checks.log.flush(everything=True)
+        if self.checks.rejected:
+            self.log.info(f'rejected: {dict(sorted(self.checks.rejected.items()))}')
         self._journal.release()
 
     def _write_journal(self, run: RunningEpisode) -> None:

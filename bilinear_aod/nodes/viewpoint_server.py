@@ -158,6 +158,15 @@ class ViewpointServer(NodeLogic):
         """Log the rejections held back by the rate limit."""
         self.checks.log.flush()
 
+    def close(self) -> None:
+        """Log what was held back by the rate limit, and the counts."""
+        self.checks.log.flush(everything=True)
+        self.log.info(
+            f'served {self.served} views, answered {self.rejected} with an error, dropped '
+            f'{self.dropped} unserved; '
+            f'rejected: {dict(sorted(self.checks.rejected.items()))}'
+        )
+
     def _serve(self, msg: Any, index_field: str, topic: str) -> None:
         episode_id = str(getattr(msg, 'episode_id', ''))
         scene_id = str(getattr(msg, 'scene_id', ''))

@@ -11,6 +11,7 @@ the image-blind baselines' (fitted on the seen scenes) from in-process evaluatio
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ from bilinear_aod.evaluate import EvalResult, evaluate
 from bilinear_aod.interfaces import NAMESPACE
 from bilinear_aod.names import BASELINE_NAMES
 from bilinear_aod.nodes.errors import MissingCheckpointError
+from bilinear_aod.nodes.guard import session_of
 from bilinear_aod.nodes.policy import SHIPPED_CHECKPOINT
 from bilinear_aod.paths import default_data_dir
 from bilinear_aod.runs.graph_runs import new_bag_path, run_graph
@@ -118,10 +120,20 @@ def run_demo(
         namespace=namespace,
     )
     domain, logs, elapsed, own = run.domain, run.logs, run.seconds, run.policy_summary
-    stats = episode_stats(iter_episodes(bag, events_only=True, namespace=namespace))
+    sessions: dict[str, list[Any]] = {}
+    for ep in iter_episodes(bag, events_only=True, namespace=namespace):
+        sessions.setdefault(session_of(ep.episode_id), []).append(ep)
+    mine = sessions.pop(str(own.get('session', '')), [])
+    stats = episode_stats(mine)
     report = check_bag(bag)
     where = 'graph (bag)' + (f', {own["backend"]}' if own.get('backend') else '')
     graph_rows = [{**s.to_dict(), 'split': split, 'where': where} for s in stats.values()]
+    # episodes under another session's id: another graph on the domain, or forged events
+    others = [
+        {**s.to_dict(), 'session': session}
+        for session, eps in sorted(sessions.items())
+        for s in episode_stats(eps).values()
+    ]
     return {
         'data': str(root),
         'split': split,
@@ -133,6 +145,13 @@ def run_demo(
         'logs': str(logs),
         'bag_ok': report.ok,
         'seconds': elapsed,
+        'discovery_range': os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') or 'LOCALHOST',
+        'session': own.get('session'),
+        'episodes_run': own.get('episodes'),
+        'episodes_recorded': len(mine),
+        'other_sessions': others,
+        'rejected': own.get('rejected', {}),
+        'recorder_pauses': own.get('recorder_pauses', 0),
         'graph': graph_rows,
         'policy_summary': {
             k: own.get(k) for k in ('policy', 'backend', 'episodes', 'sr', 'apl', 'latency_s')

@@ -30,7 +30,7 @@ from bilinear_aod.episodes import check_bag, episode_stats, iter_episodes
 from bilinear_aod.episodes.scene_bag import SceneBagDataset
 from bilinear_aod.evaluate import EvalResult, evaluate
 from bilinear_aod.graph.errors import GraphError
-from bilinear_aod.graph.launch import GraphLauncher, free_domain
+from bilinear_aod.graph.launch import GraphLauncher, free_domain, graph_running
 from bilinear_aod.interfaces import NAMESPACE
 from bilinear_aod.nodes.errors import MissingCheckpointError
 from bilinear_aod.nodes.policy import SHIPPED_CHECKPOINT
@@ -83,12 +83,28 @@ def new_bag_path(folder: Path, prefix: str) -> Path:
     return bag
 
 
-def _domain(domain: int | None) -> int:
+def _domain(domain: int | None, namespace: str) -> int:
+    """The run's domain: the one given, else ``ROS_DOMAIN_ID``, else a free private one.
 
-    if domain is not None:
-        return domain
+    A domain that was pinned (given or set) must not carry another graph under the same
+    namespace: the two runs would answer each other's requests and record each other's
+    episodes.
+    """
+    pinned = domain
     env_domain = os.environ.get('ROS_DOMAIN_ID', '').strip()
-    return int(env_domain) if env_domain else free_domain()
+    if pinned is None and env_domain:
+        pinned = int(env_domain)
+    if pinned is None:
+        return free_domain()
+    if graph_running(pinned, namespace):
+        raise GraphRunError(
+            f'another graph is running on DDS domain {pinned} under {namespace} (a writer of '
+            f'{namespace.rstrip("/")}/episode was seen): two runs on one domain and namespace '
+            'would mix their episodes. Run this one under its own namespace (--namespace '
+            f'{namespace.rstrip("/")}_2), on another domain (ROS_DOMAIN_ID), or unset '
+            'ROS_DOMAIN_ID to let it pick a free one'
+        )
+    return pinned
 
 
 def run_graph(
@@ -109,14 +125,17 @@ def run_graph(
         ``source`` and ``scene_bag``); the policy gets them too, under its own.
     :param policy: the policy's parameters; ``exit_when_done``, ``journal`` and
         ``summary_file`` are set here.
-    :param domain: the DDS domain; default ``ROS_DOMAIN_ID``, else a free private one.
+    :param domain: the DDS domain; default ``ROS_DOMAIN_ID``, else a free private one. A
+        pinned domain (given, or ``ROS_DOMAIN_ID``) where a graph already runs under
+        ``namespace`` is refused.
     :param logs: folder for node logs and parameter files; default ``<bag>-logs``.
     :param say: progress lines go here (``None``: nowhere).
     :param running: the line said once the nodes are started.
     :param namespace: the graph's namespace: every node and topic under it (``/robot1``:
         ``/robot1/image``...), recorded as such.
     :return: what was run.
-    :raises GraphRunError: when the bag exists or a node exits with an error.
+    :raises GraphRunError: when the bag exists, the pinned domain carries another graph under
+        the namespace, or a node exits with an error.
     :raises KeyboardInterrupt: on Ctrl-C (every process stopped first).
     """
 
@@ -124,10 +143,11 @@ def run_graph(
     if bag.exists():
         raise GraphRunError(f'{bag} exists; choose another output folder')
     logs = logs or bag.with_name(bag.name + '-logs')
-    dom = _domain(domain)
+    dom = _domain(domain, namespace)
     summary_file = logs / 'policy_summary.json'
     policy_params = {
         **scenes,
+        'require_recorder': True,  # no episode runs while nothing records it
         **policy,
         'exit_when_done': True,
         'journal': str((logs / 'policy_journal.json').resolve()),
