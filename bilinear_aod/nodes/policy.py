@@ -654,6 +654,14 @@ class PolicyNode(NodeLogic):
                 'episode',
                 self._event(messages.END, run, success=success, path_length=step),
             )
+            if not self._recorder_present(self.params.recorder_ack_timeout_s):
+                # ran, but nothing is known to hold its events: it does not count, and runs again
+                why = "the recorder did not acknowledge the episode's events"
+                self.log.warning(f'{run.episode_id}: {why}; it will run again')
+                self._finish(run, 'aborted', f'policy: {why}')
+                self._next -= 1
+                self._pause(why)
+                return
             self._finish(run, 'success' if success else 'failure')
             self._start_next()
             return
@@ -737,6 +745,10 @@ class PolicyNode(NodeLogic):
         )
         self._run = None
         self._journal.clear()
+        for stamp, det in list(self._detections.items()):
+            if det.episode_id == run.episode_id:  # never matched a view of the episode
+                del self._detections[stamp]
+                self._reject_detection(det)
 
     # -- the end -----------------------------------------------------------------------------
 
