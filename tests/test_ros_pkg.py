@@ -156,8 +156,28 @@ def test_the_launch_file_starts_the_four_nodes_with_parameters_they_have() -> No
         and n.args
         and isinstance(n.args[0], ast.Constant)
     }
-    assert {'namespace', 'params_file', 'record'} <= declared
+    assert {'namespace', 'params_file', 'record', 'enclaves'} <= declared
     assert 'def generate_launch_description' in (PKG / 'launch' / 'aod.launch.py').read_text()
+
+
+def test_the_sros2_policy_lets_each_node_publish_and_subscribe_what_topics_say() -> None:
+    import xml.etree.ElementTree as ET
+
+    from bilinear_aod.interfaces import TOPICS
+
+    root = ET.parse(PKG / 'config' / 'aod.policy.xml').getroot()
+    enclaves = {e.get('path'): e for e in root.iter('enclave')}
+    assert set(enclaves) == {f'/aod/{name}' for name in EXECUTABLES}
+    for name in EXECUTABLES:
+        (profile,) = enclaves[f'/aod/{name}'].iter('profile')
+        assert (profile.get('ns'), profile.get('node')) == ('/aod', name)
+        allowed = {
+            mode: {t.text for g in profile.iter('topics') if g.get(mode) == 'ALLOW' for t in g}
+            for mode in ('publish', 'subscribe')
+        }
+        graph = {t.name for t in TOPICS}
+        assert allowed['publish'] & graph == {t.name for t in TOPICS if name in t.publishers}
+        assert allowed['subscribe'] & graph == {t.name for t in TOPICS if name in t.subscribers}
 
 
 # ---- the converter, against rosidl-like classes ------------------------------------------

@@ -17,13 +17,17 @@ Launch the bilinear_aod graph: viewpoint server, detector stub, policy, episode 
 
 ros2 launch bilinear_aod_ros aod.launch.py [data:=DIR] [checkpoint:=RUN] [split:=unseen]
     [behaviour:=checkpoint|oracle|random] [output:=BAG] [namespace:=aod] [params_file:=YAML]
+    [enclaves:=/aod]
 
 Every parameter is in ``config/aod.yaml`` (or the file given as params_file); the launch
 arguments override the few that are usually changed (empty: the file's / the node's default).
+``enclaves:=/aod`` runs each node in its SROS2 enclave ``/aod/<node name>`` (``--ros-args
+--enclave``); security itself is switched on by ``ROS_SECURITY_KEYSTORE``,
+``ROS_SECURITY_ENABLE=true`` and ``ROS_SECURITY_STRATEGY=Enforce`` (docs/security.md).
 """
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
@@ -84,14 +88,27 @@ def generate_launch_description():
         DeclareLaunchArgument(
             'record', default_value='true', description='start the episode recorder'
         ),
+        DeclareLaunchArgument(
+            'enclaves',
+            default_value='',
+            description='SROS2 enclave root: each node runs in <enclaves>/<node name> '
+            '(made by ros2 security create_enclave); empty: no --enclave',
+        ),
     ]
-    nodes = [
+    return LaunchDescription(declared + [OpaqueFunction(function=_nodes)])
+
+
+def _nodes(context):
+    """Return the four nodes, each in its enclave when an enclave root is given."""
+    root = LaunchConfiguration('enclaves').perform(context).rstrip('/')
+    return [
         Node(
             package=PACKAGE,
             executable=executable,
             name=name,
             namespace=LaunchConfiguration('namespace'),
             parameters=[LaunchConfiguration('params_file'), _overrides(name)],
+            ros_arguments=['--enclave', f'{root}/{name}'] if root else [],
             output='screen',
             condition=IfCondition(LaunchConfiguration('record'))
             if name == 'episode_recorder'
@@ -99,4 +116,3 @@ def generate_launch_description():
         )
         for name, executable in NODES
     ]
-    return LaunchDescription(declared + nodes)
