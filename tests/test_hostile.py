@@ -358,3 +358,26 @@ def test_a_killed_recorder_pauses_the_policy_and_no_episode_goes_unrecorded(
     for r in counted:
         ep = recorded[r['episode_id']]
         assert ep.counted and ep.view_indices == r['views']
+
+
+def test_a_pinned_domain_that_carries_a_graph_under_the_namespace_is_refused(
+    launcher: GraphLauncher, synth_root: Path, tmp_path: Path
+) -> None:
+    from bilinear_aod.runs.graph_runs import GraphRunError, run_graph
+
+    launcher.start('viewpoint-server', {'data': str(synth_root)})  # a writer of /aod/episode
+    watch = Watcher(launcher.domain_id)  # waits until the server's writers are seen
+    try:
+        deadline = time.monotonic() + 60
+        while not watch.bus.subscribe('image', lambda _m: None).wait_for_publishers(1, 1.0):
+            assert time.monotonic() < deadline, launcher.nodes['viewpoint_server'].log()
+    finally:
+        watch.close()
+    with pytest.raises(GraphRunError, match='another graph is running on DDS domain'):
+        run_graph(
+            tmp_path / 'bag',
+            scenes={'data': str(synth_root)},
+            policy={'behaviour': 'oracle', 'episodes': 1},
+            domain=launcher.domain_id,
+        )
+    assert not (tmp_path / 'bag').exists()
