@@ -236,3 +236,38 @@ def test_the_helpers() -> None:
     ports.time_s = 1.0
     assert log.warning('a', 'three')
     assert ports.logged('warning')[-1].startswith('three (and 1 more')
+
+
+def test_bag_info_counts_another_sessions_episodes_apart(
+    tmp_path: Path, dataset: Dataset, source: BopSceneSource
+) -> None:
+    from bilinear_aod.cli.bag import bag_info
+    from bilinear_aod.graph.local import LocalGraph
+    from bilinear_aod.nodes import EpisodeRecorder, RecorderParams
+
+    graph = LocalGraph()
+    graph.add(lambda p: ViewpointServer(ViewpointServerParams(), p, source=source))
+    graph.add(lambda p: DetectorNode(DetectorParams(), p, source=source))
+    rec = graph.add(lambda p: EpisodeRecorder(RecorderParams(output=str(tmp_path / 'bag')), p))
+    settings = {
+        'behaviour': 'random',
+        'schedule': 'random',
+        'episodes': 2,
+        'start_delay_s': 0.0,
+        'journal': str(tmp_path / 'journal.json'),
+    }
+    policy = graph.add(lambda p: PolicyNode(PolicyParams(**settings), p, dataset))
+    assert isinstance(policy, PolicyNode)
+    graph.run(until=lambda: policy.finished)
+    forger = graph.ports('forger')
+    for event in (m.START, m.END):  # a fake episode under the policy's name
+        forger.publish(
+            'episode',
+            m.episode_event(1, event, episode_id='f00d-00001', policy='random', success=True),
+        )
+    graph.run()
+    rec.close()
+    info = bag_info(tmp_path / 'bag')
+    sessions = {s['session']: s for s in info['sessions']}
+    assert set(sessions) == {policy.session, 'f00d'}
+    assert sessions[policy.session]['episodes'] == 2 and sessions['f00d']['episodes'] == 1

@@ -17,6 +17,7 @@ from bilinear_aod.episodes import (
     iter_episodes,
     salvage_bag,
 )
+from bilinear_aod.nodes.guard import session_of
 
 
 def register(subparsers: Any) -> None:
@@ -73,7 +74,11 @@ def bag_info(path: Path) -> dict[str, Any]:
     """
     with BagReader(path, on_damage='ignore') as reader:
         topics = reader.topics
-        stats = episode_stats(iter_episodes(reader, events_only=True))
+        episodes = list(iter_episodes(reader, events_only=True))
+        stats = episode_stats(episodes)
+        by_session: dict[str, list[Any]] = {}
+        for ep in episodes:  # episode ids are <policy session>-<n>
+            by_session.setdefault(session_of(ep.episode_id), []).append(ep)
         meta = reader.metadata
         outcomes = {o.value: sum(s.outcomes[o] for s in stats.values()) for o in Outcome}
         return {
@@ -93,6 +98,11 @@ def bag_info(path: Path) -> dict[str, Any]:
             ],
             'episodes': {'total': sum(outcomes.values()), **outcomes},
             'policies': [s.to_dict() for s in stats.values()],
+            'sessions': [
+                {'session': session, **s.to_dict()}
+                for session, eps in sorted(by_session.items())
+                for s in episode_stats(eps).values()
+            ],
             'damaged': reader.damaged,
             'problems': reader.problems,
         }
@@ -141,6 +151,13 @@ def run_info(args: argparse.Namespace) -> int:
                 f'  {p["policy"] or "-":<{pwidth}}  {p["episodes"]:>8}  {p["counted"]:>7}  '
                 f'{_num(p["sr"], ".3f"):>6}  {_num(p["apl"], ".2f"):>6}  '
                 f'{_num(p["apl_all"], ".2f"):>8}'
+            )
+    if len(info['sessions']) > 1:  # e.g. another graph on the domain, or forged events
+        out.append('per policy session (the prefix of the episode ids):')
+        for p in info['sessions']:
+            out.append(
+                f'  {p["session"] or "-"}  {p["policy"] or "-"}  {p["episodes"]} episodes, '
+                f'{p["counted"]} counted, SR {_num(p["sr"], ".3f")}'
             )
     if info['damaged']:
         out.append(
