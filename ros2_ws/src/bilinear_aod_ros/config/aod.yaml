@@ -14,6 +14,20 @@
     scene_bag: ''
     # header.frame_id of the images and viewpoints.
     frame_id: camera
+    # Requests kept waiting to be served; past that the oldest of the longest session queue is
+    # dropped (counted and logged).
+    max_queued: 10000
+    # Widest image accepted, pixels; wider ones are dropped before use (with a warning).
+    max_image_width: 4096
+    # Tallest image accepted, pixels.
+    max_image_height: 4096
+    # Largest image data accepted, bytes; a larger sample is dropped before decoding.
+    max_image_bytes: 67108864
+    # Largest CDR payload accepted on every topic but the image, bytes; a larger sample is dropped
+    # before decoding.
+    max_message_bytes: 65536
+    # Longest string field accepted (scene id, episode id, frame id, message), characters.
+    max_string_length: 1024
 
 /**/detector_stub:
   ros__parameters:
@@ -33,6 +47,17 @@
     boxes: true
     # Images or viewpoints kept while waiting for their partner; the oldest are dropped.
     max_pending: 64
+    # Widest image accepted, pixels; wider ones are dropped before use (with a warning).
+    max_image_width: 4096
+    # Tallest image accepted, pixels.
+    max_image_height: 4096
+    # Largest image data accepted, bytes; a larger sample is dropped before decoding.
+    max_image_bytes: 67108864
+    # Largest CDR payload accepted on every topic but the image, bytes; a larger sample is dropped
+    # before decoding.
+    max_message_bytes: 65536
+    # Longest string field accepted (scene id, episode id, frame id, message), characters.
+    max_string_length: 1024
 
 /**/policy:
   ros__parameters:
@@ -87,6 +112,25 @@
     backend: auto
     # Torch CPU threads (0: torch's default).
     torch_threads: 1
+    # Run an episode only while a recorder is matched on /aod/episode and acknowledges the events:
+    # wait for one before each episode, and pause (not fail) when it disappears, closing the
+    # episode in flight ABORTED and running it again once a recorder is back.
+    require_recorder: false
+    # require_recorder: seconds the recorder has to acknowledge the last episode's events before
+    # the next episode starts; a recorder that does not is taken as gone (a killed one stays
+    # matched until its lease expires).
+    recorder_ack_timeout_s: 1.0
+    # Widest image accepted, pixels; wider ones are dropped before use (with a warning).
+    max_image_width: 4096
+    # Tallest image accepted, pixels.
+    max_image_height: 4096
+    # Largest image data accepted, bytes; a larger sample is dropped before decoding.
+    max_image_bytes: 67108864
+    # Largest CDR payload accepted on every topic but the image, bytes; a larger sample is dropped
+    # before decoding.
+    max_message_bytes: 65536
+    # Longest string field accepted (scene id, episode id, frame id, message), characters.
+    max_string_length: 1024
 
 /**/episode_recorder:
   ros__parameters:
