@@ -246,11 +246,20 @@ def _heard(
     from cyclonedds import builtin
     from cyclonedds.domain import Domain, DomainParticipant
 
-    from bilinear_aod.graph.dds import _env_discovery_range, _env_static_peers, discovery_config
-
-    config = discovery_config(
-        _env_discovery_range(), _env_static_peers(), tag=f'aod_probe_{os.getpid()}'
+    from bilinear_aod.graph.dds import (
+        DiscoveryRange,
+        _env_discovery_range,
+        _env_static_peers,
+        discovery_config,
     )
+
+    # listen as the launcher's children discover: LOCALHOST unless the user chose a range
+    reach = (
+        _env_discovery_range()
+        if os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip()
+        else DiscoveryRange.LOCALHOST
+    )
+    config = discovery_config(reach, _env_static_peers(), tag=f'aod_probe_{os.getpid()}')
     domain = Domain(domain_id, config) if config else None
     participant = DomainParticipant(domain_id)
     try:
