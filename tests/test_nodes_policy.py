@@ -215,9 +215,21 @@ def test_an_error_from_the_server_ends_the_episode_without_a_second_error(
 ) -> None:
     policy, ports = _lone_policy(tmp_path, dataset)
     policy.tick()
-    (_, start), _ = ports.take()
+    (_, start), (_, request) = ports.take()
+    # a forged ERROR: the running episode and step, but it answers no request of the policy
     policy.on_episode(
         m.episode_event(1, m.ERROR, episode_id=start.episode_id, message='viewpoint_server: x')
+    )
+    assert not ports.sent and policy.running_episode == start.episode_id
+    assert policy.summary()['rejected'] == {'ERROR that answers no request of this policy': 1}
+    # the server's ERROR carries the request's stamp
+    policy.on_episode(
+        m.episode_event(
+            m.stamp_ns(request),
+            m.ERROR,
+            episode_id=start.episode_id,
+            message='viewpoint_server: x',
+        )
     )
     (_, nxt), _ = ports.take()
     assert nxt.event == m.START and policy.results[0].outcome == 'error'
@@ -244,10 +256,7 @@ def test_a_restarted_policy_aborts_the_episode_a_dead_session_left_open(
     with pytest.raises(SessionLockedError, match='another policy process'):
         _lone_policy(tmp_path, dataset)
     # what SIGKILL does: the lock goes with the process, close() never runs
-    import os
-
-    os.close(dead._lock_fd)  # noqa: SLF001
-    dead._lock_fd = None  # noqa: SLF001
+    dead._journal.release()  # noqa: SLF001
     fresh, fresh_ports = _lone_policy(tmp_path, dataset)
     fresh.tick()
     (_, aborted), (_, own_start), _ = fresh_ports.take()

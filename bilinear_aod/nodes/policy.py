@@ -33,13 +33,18 @@ are ``<session>-<n>`` with a random session id per process. The open episode is 
 small journal file (locked while the process lives); a policy that starts and finds a journal
 left by a dead session (``kill -9``) publishes ``ABORTED`` for that episode before its own
 first one, and a policy that shuts down mid-episode publishes ``ABORTED`` itself.
+
+The parts live beside it: the journal and its lock in :mod:`bilinear_aod.nodes.journal`, the
+start-view schedule in :mod:`bilinear_aod.nodes.schedule`, the running episode's state and the
+finished episodes in :mod:`bilinear_aod.nodes.episode`; this module is the node: start-up,
+the handlers and the step that turns a complete view into a move.
 """
 
 from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 import json
 import os
 from pathlib import Path
@@ -58,10 +63,14 @@ from bilinear_aod.envs.baselines import (
     needs_observation,
 )
 from bilinear_aod.envs.observation import message_observation
-from bilinear_aod.evaluate import EpisodePlan, rates, start_plans, start_seed
+from bilinear_aod.evaluate import rates
 from bilinear_aod.interfaces import messages
 from bilinear_aod.nodes.base import NodeLogic, Ports
-from bilinear_aod.nodes.errors import MissingCheckpointError, SessionLockedError
+from bilinear_aod.nodes.episode import OUTCOMES, EpisodeResult, RunningEpisode, percentiles
+from bilinear_aod.nodes.errors import MissingCheckpointError
+from bilinear_aod.nodes.guard import InputGuard, InputLimits, clip, session_of
+from bilinear_aod.nodes.journal import SessionJournal
+from bilinear_aod.nodes.schedule import SCHEDULES, make_schedule
 from bilinear_aod.nodes.sources import check_source, open_dataset
 from bilinear_aod.paths import default_data_dir
 from bilinear_aod.scenes.dataset import SPLITS, Dataset
@@ -82,13 +91,11 @@ SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / 'data' / 'bilinear_ma
 
 BEHAVIOURS = ('checkpoint', 'oracle', 'random')
 """Behaviour policies the node can run."""
-SCHEDULES = ('all_starts', 'random')
-"""Episode schedules: every start view of every scene in order, or seeded random draws."""
 
 
 @dataclass(frozen=True)
-class PolicyParams:
-    """Parameters of the policy node."""
+class PolicyParams(InputLimits):
+    """Parameters of the policy node (with the bounds of :class:`InputLimits`)."""
 
     behaviour: str = 'checkpoint'
     """``checkpoint`` (a trained Q-network, parameter ``checkpoint``), ``oracle`` or
@@ -144,6 +151,14 @@ class PolicyParams:
     """Seconds to wait after they appeared, so that their own discovery completes too."""
     wait_for_recorder: bool = True
     """Wait for a subscriber of ``/aod/episode`` (the recorder) before the first episode."""
+    require_recorder: bool = False
+    """Run an episode only while a recorder is matched on ``/aod/episode`` and acknowledges
+    the events: wait for one before each episode, and pause (not fail) when it disappears,
+    closing the episode in flight ABORTED and running it again once a recorder is back."""
+    recorder_ack_timeout_s: float = 1.0
+    """``require_recorder``: seconds the recorder has to acknowledge the last episode's events
+    before the next episode starts; a recorder that does not is taken as gone (a killed one
+    stays matched until its lease expires)."""
     exit_when_done: bool = False
     """Exit once the schedule is done (after logging the summary)."""
     journal: str = ''
@@ -160,6 +175,7 @@ class PolicyParams:
     """Torch CPU threads (0: torch's default)."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.behaviour not in BEHAVIOURS:
             raise ValueError(f'behaviour must be one of {", ".join(BEHAVIOURS)}')
         if self.backend not in ('auto', 'onnxruntime', 'eager'):
@@ -179,6 +195,8 @@ class PolicyParams:
             raise ValueError(f'variant must be one of {", ".join(VARIANTS)} or empty')
         if self.view_timeout_s <= 0 or self.startup_timeout_s < 0 or self.start_delay_s < 0:
             raise ValueError('view_timeout_s must be > 0, the start-up times >= 0')
+        if self.recorder_ack_timeout_s <= 0:
+            raise ValueError('recorder_ack_timeout_s must be > 0')
 
     def journal_path(self) -> Path:
         """The journal file in use."""
@@ -186,87 +204,6 @@ class PolicyParams:
             return Path(self.journal)
         domain = os.environ.get('ROS_DOMAIN_ID', '0').strip() or '0'
         return Path.home() / '.cache' / 'bilinear_aod' / f'policy-domain{domain}.json'
-
-
-@dataclass
-class EpisodeResult:
-    """How one episode went."""
-
-    episode_id: str
-    scene_id: str
-    start_view: int
-    targets: tuple[int, ...]
-    outcome: str
-    """``success``, ``failure``, ``error`` or ``aborted``."""
-    path_length: int
-    views: list[int] = field(default_factory=list)
-    actions: list[int] = field(default_factory=list)
-    message: str = ''
-
-    @property
-    def success(self) -> bool:
-        """Whether every target was identified."""
-        return self.outcome == 'success'
-
-
-def make_schedule(
-    params: PolicyParams, dataset: Dataset, config: TaskConfig, task: Callable[..., SceneTask]
-) -> list[EpisodePlan]:
-    """The episodes a policy node runs.
-
-    :param params: its parameters (split, scenes, schedule, episodes, seed).
-    :param dataset: the dataset.
-    :param config: the task settings.
-    :param task: ``task(scene_id, targets) -> SceneTask`` (cached by the caller).
-    :return: the plans, in running order.
-    :raises ValueError: for scenes outside the split, or a split without start views.
-    """
-    ids = dataset.scene_ids if params.split == 'all' else list(dataset.splits[params.split])
-    if params.scenes:
-        wanted = [s.strip() for s in params.scenes.split(',') if s.strip()]
-        outside = [s for s in wanted if s not in ids]
-        if outside:
-            raise ValueError(f'scenes {outside} are not in split {params.split!r}: {ids}')
-        ids = wanted
-    tasks = {sid: task(sid, config.episode_targets(dataset.targets(sid))) for sid in ids}
-    ids = [sid for sid in ids if tasks[sid].start_views().size]
-    if not ids:
-        raise ValueError(f'split {params.split!r} has no scene with a start view')
-    if params.schedule == 'all_starts':
-        plans = start_plans((tasks[sid] for sid in ids), params.seed)
-        return plans[: params.episodes] if params.episodes else plans
-    rng = np.random.default_rng(params.seed)
-    plans = []
-    for _ in range(params.episodes):
-        sid = ids[int(rng.integers(len(ids)))]
-        views = tasks[sid].start_views()
-        v = int(views[int(rng.integers(views.size))])
-        plans.append(EpisodePlan(sid, tasks[sid].targets, v, start_seed(params.seed, sid, v)))
-    return plans
-
-
-@dataclass
-class _Running:
-    plan: EpisodePlan
-    episode_id: str
-    task: SceneTask
-    step: int = 0
-    """The step whose view is awaited (or being handled)."""
-    view: int = 0
-    """The view the camera is at (after the last complete view)."""
-    expected: int = 0
-    """The index the awaited view must have."""
-    found: int = 0
-    views: list[int] = field(default_factory=list)
-    actions: list[int] = field(default_factory=list)
-    viewpoint: Any = None
-    image: Any = None
-    detection: Any = None
-    deadline: float = 0.0
-    retried: bool = False
-    requested_at: float = 0.0
-    cycle_at: float = 0.0
-    view_timed: bool = False
 
 
 class PolicyNode(NodeLogic):
@@ -325,11 +262,18 @@ class PolicyNode(NodeLogic):
         viewpoint both here (the view round trip, without the detector)."""
         self.cycle_s: list[float] = []
         """Per step: NextView (or ViewRequest) published -> the next NextView published."""
-        self._journal = params.journal_path()
-        self._lock_fd = _lock(self._journal)
+        self._journal = SessionJournal(params.journal_path())
         self._next = 0
-        self._run: _Running | None = None
+        self._started = 0
+        self._run: RunningEpisode | None = None
         self._images: OrderedDict[int, Any] = OrderedDict()
+        self._detections: OrderedDict[int, Any] = OrderedDict()
+        self.pauses = 0
+        """Times the policy paused for want of a recorder (``require_recorder``)."""
+        self.paused_s = 0.0
+        """Seconds spent paused for want of a recorder."""
+        self._paused_at: float | None = None
+        self._own_errors: set[int] = set()
         self._state = 'waiting'
         self._waiting_since = ports.monotonic()
         self._ready_at = 0.0
@@ -399,9 +343,16 @@ class PolicyNode(NodeLogic):
             need.append(('pub', 'episode'))
         return all(m(kind, topic) >= 1 for kind, topic in need)
 
+    @property
+    def checks(self) -> InputGuard:
+        """The checks of incoming messages and their counts (every policy has them)."""
+        assert self.guard is not None  # PolicyParams are InputLimits
+        return self.guard
+
     def tick(self) -> None:
-        """Start-up, then timeouts."""
+        """Start-up, the recorder's presence, then timeouts."""
         now = self.ports.monotonic()
+        self.checks.log.flush()
         if self._state == 'waiting':
             ready = self._peers_ready()
             if not ready and now - self._waiting_since >= self.params.startup_timeout_s:
@@ -413,20 +364,35 @@ class PolicyNode(NodeLogic):
             if ready:
                 self._state = 'settling'
                 self._ready_at = now
+        if self._state == 'paused':
+            if not self._recorder_present(0.0):
+                return
+            self.paused_s += now - (self._paused_at or now)
+            self._paused_at = None
+            self.log.warning('policy: a recorder is matched on episode again: resuming')
+            self._state, self._ready_at = 'settling', now
         if self._state == 'settling' and now - self._ready_at >= self.params.start_delay_s:
+            first = self._next == 0 and self._run is None
             self._state = 'running'
-            self._close_dead_session()
+            if first:
+                self._close_dead_session()
             self._start_next()
             return
         run = self._run
-        if self._state != 'running' or run is None or now < run.deadline:
+        if self._state != 'running' or run is None:
+            return
+        if self.params.require_recorder and self.ports.matched('pub', 'episode') < 1:
+            self._pause('the recorder disappeared in the middle of an episode')
+            return
+        if now < run.deadline:
             return
         if not run.retried:
             run.retried = True
+            run.clear_step()  # the second answer must be able to complete the step
             run.deadline = now + self.params.view_timeout_s
             self.log.warning(
-                f'{run.episode_id}: no view for step {run.step} within '
-                f'{self.params.view_timeout_s:g} s; requesting it again'
+                f'{run.episode_id}: no complete view (image, viewpoint and detection) for '
+                f'step {run.step} within {self.params.view_timeout_s:g} s; requesting it again'
             )
             self._request(run, run.step, run.expected)
             return
@@ -437,8 +403,30 @@ class PolicyNode(NodeLogic):
         )
         self._start_next()
 
+    # -- the recorder ------------------------------------------------------------------------
+
+    def _recorder_present(self, ack_timeout_s: float) -> bool:
+        """Whether a recorder is matched on ``episode`` and has acknowledged what was sent."""
+        if not self.params.require_recorder:
+            return True
+        if self.ports.matched('pub', 'episode') < 1:
+            return False
+        return self.ports.acked('episode', ack_timeout_s)
+
+    def _pause(self, why: str) -> None:
+        """Stop running episodes until a recorder is back; re-run the one in flight."""
+        self.pauses += 1
+        self._paused_at = self.ports.monotonic()
+        self._state = 'paused'
+        text = f'policy: {why}: pausing until a recorder is matched on episode'
+        if self._run is not None:
+            self._next -= 1  # its plan runs again, under a new episode id
+            self._end_abnormally(messages.ABORTED, f'{text}; this episode will run again')
+        else:
+            self.log.warning(text)
+
     def _close_dead_session(self) -> None:
-        state = _read_journal(self._journal)
+        state = self._journal.read()
         if state is None:
             return
         text = (
@@ -462,16 +450,20 @@ class PolicyNode(NodeLogic):
                 message=text,
             ),
         )
-        _clear_journal(self._journal)
+        self._journal.clear()
 
     # -- episodes ----------------------------------------------------------------------------
 
     def _start_next(self) -> None:
         while self._next < len(self.schedule):
+            if not self._recorder_present(self.params.recorder_ack_timeout_s):
+                self._pause('no recorder matched on episode, or it did not acknowledge the events')
+                return
             plan = self.schedule[self._next]
             self._next += 1
+            self._started += 1
             task = self._task(plan.scene_id, plan.targets)
-            run = _Running(plan, f'{self.session}-{self._next:05d}', task)
+            run = RunningEpisode(plan, f'{self.session}-{self._started:05d}', task)
             run.view = run.expected = plan.start_view
             run.views = [plan.start_view]
             self._run = run
@@ -486,16 +478,18 @@ class PolicyNode(NodeLogic):
         self._run = None
         self._finish_schedule()
 
-    def _request(self, run: _Running, step: int, index: int) -> None:
+    def _request(self, run: RunningEpisode, step: int, index: int) -> None:
         now = self.ports.monotonic()
         run.requested_at = now
         if step == 0:
             run.cycle_at = now
         run.deadline = now + self.params.view_timeout_s
+        stamp = self.ports.now_ns()
+        run.request_stamps.add(stamp)
         self.publish(
             'view_request',
             messages.view_request(
-                self.ports.now_ns(),
+                stamp,
                 episode_id=run.episode_id,
                 step=step,
                 scene_id=run.plan.scene_id,
@@ -503,22 +497,21 @@ class PolicyNode(NodeLogic):
             ),
         )
 
-    def _event(self, event: int, run: _Running, **fields: Any) -> Any:
-        n = len(run.plan.targets)
+    def _event(self, event: int, run: RunningEpisode, **fields: Any) -> Any:
         values: dict[str, Any] = {
             'episode_id': run.episode_id,
             'scene_id': run.plan.scene_id,
             'target_ids': run.plan.targets,
             'step': len(run.actions),
             'view_index': run.view,
-            'identified': [bool(run.found >> i & 1) for i in range(n)],
+            'identified': run.identified(),
             'policy': self.policy_name,
         }
         values.update(fields)
         return messages.episode_event(self.ports.now_ns(), event, **values)
 
     def on_image(self, msg: Any) -> None:
-        """Keep an image until its viewpoint names it."""
+        """Keep an image until its viewpoint names it (the guard dropped malformed ones)."""
         stamp = messages.stamp_ns(msg)
         run = self._run
         waiting = run is not None and run.viewpoint is not None and run.image is None
@@ -535,40 +528,98 @@ class PolicyNode(NodeLogic):
         """Take the viewpoint of the awaited view."""
         run = self._awaited(msg)
         if run is None or run.viewpoint is not None:
+            self._unasked('viewpoint', msg)
             return
         if int(msg.index) != run.expected or msg.scene_id != run.plan.scene_id:
-            self.log.error(
-                f'{run.episode_id}: step {run.step} served view {msg.scene_id}/{msg.index}, '
-                f'expected {run.plan.scene_id}/{run.expected}'
+            self.checks.reject(
+                'view that was not asked for',
+                f'a viewpoint for {run.episode_id} step {run.step}: view '
+                f'{clip(msg.scene_id, 40)}/{msg.index}, expected '
+                f'{run.plan.scene_id}/{run.expected}',
             )
             return
         run.viewpoint = msg
         run.image = self._images.pop(messages.stamp_ns(msg), None)
         self._time_view(run)
+        self._match_detection(run)
         self._advance()
 
-    def _time_view(self, run: _Running) -> None:
+    def _time_view(self, run: RunningEpisode) -> None:
         if run.image is not None and run.viewpoint is not None and not run.view_timed:
             run.view_timed = True
             self.view_latency_s.append(self.ports.monotonic() - run.requested_at)
 
     def on_detection(self, msg: Any) -> None:
-        """Take the detection of the awaited view."""
+        """Keep a detection of the awaited step until the viewpoint it answers is here.
+
+        A detection counts only if it answers the view this policy received for the step:
+        the viewpoint's header stamp (which the image shares) and its view index.
+        """
         run = self._awaited(msg)
-        if run is not None and run.detection is None:
-            run.detection = msg
-            self._advance()
+        if run is None:
+            self._unasked('detection', msg)
+            return
+        self._detections[messages.stamp_ns(msg)] = msg
+        while len(self._detections) > 8:
+            _, old = self._detections.popitem(last=False)
+            self._reject_detection(old)
+        self._match_detection(run)
+        self._advance()
+
+    def _match_detection(self, run: RunningEpisode) -> None:
+        if run.viewpoint is None or run.detection is not None:
+            return
+        det = self._detections.pop(messages.stamp_ns(run.viewpoint), None)
+        if det is None:
+            return
+        if int(det.view_index) != run.expected or det.scene_id != run.plan.scene_id:
+            self._reject_detection(det)
+            return
+        run.detection = det
+
+    def _reject_detection(self, det: Any) -> None:
+        self.checks.reject(
+            'detection that answers no view of this policy',
+            f'a detection for {clip(det.episode_id, 40)} step {det.step}, view '
+            f'{clip(det.scene_id, 40)}/{det.view_index}, stamp {messages.stamp_ns(det)}',
+        )
 
     def on_episode(self, msg: Any) -> None:
-        """End the running episode when the viewpoint server reports an error for it."""
+        """End the running episode when the viewpoint server reports an error for it.
+
+        The ERROR counts only if it answers a request this policy published for the awaited
+        step (the server stamps its ERROR with the request's header stamp).
+        """
         run = self._run
-        if run is None or int(msg.event) != messages.ERROR or msg.episode_id != run.episode_id:
+        if int(msg.event) != messages.ERROR or messages.stamp_ns(msg) in self._own_errors:
             return
-        self.log.error(f'{run.episode_id}: {msg.message}')
+        if run is None or msg.episode_id != run.episode_id:
+            self._unasked('ERROR', msg)
+            return
+        if int(msg.step) != run.step or messages.stamp_ns(msg) not in run.request_stamps:
+            self.checks.reject(
+                'ERROR that answers no request of this policy',
+                f'an ERROR for {run.episode_id} step {msg.step}: {clip(msg.message)}',
+            )
+            return
+        self.log.error(f'{run.episode_id}: {clip(msg.message, 300)}')
         self._finish(run, 'error', msg.message)
         self._start_next()
 
-    def _awaited(self, msg: Any) -> _Running | None:
+    def _unasked(self, what: str, msg: Any) -> None:
+        """Count an answer naming this session's episode that answers nothing awaited now.
+
+        Answers for other sessions' episodes are theirs (another policy on the graph) and
+        pass unremarked; one for an episode of this session is late (after a retry) or forged.
+        """
+        if session_of(str(msg.episode_id)) != self.session:
+            return
+        self.checks.reject(
+            f'{what} that answers nothing this policy awaits',
+            f'a {what} for {clip(msg.episode_id, 40)} step {msg.step}',
+        )
+
+    def _awaited(self, msg: Any) -> RunningEpisode | None:
         run = self._run
         if run is None or msg.episode_id != run.episode_id or int(msg.step) != run.step:
             return None
@@ -603,6 +654,14 @@ class PolicyNode(NodeLogic):
                 'episode',
                 self._event(messages.END, run, success=success, path_length=step),
             )
+            if not self._recorder_present(self.params.recorder_ack_timeout_s):
+                # ran, but nothing is known to hold its events: it does not count, and runs again
+                why = "the recorder did not acknowledge the episode's events"
+                self.log.warning(f'{run.episode_id}: {why}; it will run again')
+                self._finish(run, 'aborted', f'policy: {why}')
+                self._next -= 1
+                self._pause(why)
+                return
             self._finish(run, 'success' if success else 'failure')
             self._start_next()
             return
@@ -621,16 +680,22 @@ class PolicyNode(NodeLogic):
         run.actions.append(int(action))
         run.views.append(target)
         run.step, run.expected = step + 1, target
-        run.viewpoint = run.image = run.detection = None
-        run.retried = run.view_timed = False
+        run.clear_step()
+        run.retried = False
+        for stamp, det in list(self._detections.items()):
+            if det.episode_id == run.episode_id and int(det.step) == step:
+                del self._detections[stamp]  # a second answer for the completed step
+                self._reject_detection(det)
         if step > 0:
             self.cycle_s.append(now - run.cycle_at)
         run.cycle_at = run.requested_at = now
         run.deadline = now + self.params.view_timeout_s
+        stamp = self.ports.now_ns()
+        run.request_stamps = {stamp}
         self.publish(
             'next_view',
             messages.next_view(
-                self.ports.now_ns(),
+                stamp,
                 episode_id=run.episode_id,
                 step=step + 1,
                 scene_id=run.plan.scene_id,
@@ -643,7 +708,7 @@ class PolicyNode(NodeLogic):
             ),
         )
 
-    def _observation(self, run: _Running) -> np.ndarray:
+    def _observation(self, run: RunningEpisode) -> np.ndarray:
         return message_observation(
             messages.image_array(run.image),
             self.image_size,
@@ -658,10 +723,12 @@ class PolicyNode(NodeLogic):
         if run is None:
             return
         self.log.error(f'{run.episode_id}: {message}')
-        self.publish('episode', self._event(event, run, message=message))
+        closing = self._event(event, run, message=message)
+        self._own_errors.add(messages.stamp_ns(closing))  # it comes back on our own reader
+        self.publish('episode', closing)
         self._finish(run, 'error' if event == messages.ERROR else 'aborted', message)
 
-    def _finish(self, run: _Running, outcome: str, message: str = '') -> None:
+    def _finish(self, run: RunningEpisode, outcome: str, message: str = '') -> None:
         views = run.views if outcome in ('success', 'failure') else run.views[: run.step]
         self.results.append(
             EpisodeResult(
@@ -677,7 +744,11 @@ class PolicyNode(NodeLogic):
             )
         )
         self._run = None
-        _clear_journal(self._journal)
+        self._journal.clear()
+        for stamp, det in list(self._detections.items()):
+            if det.episode_id == run.episode_id:  # never matched a view of the episode
+                del self._detections[stamp]
+                self._reject_detection(det)
 
     # -- the end -----------------------------------------------------------------------------
 
@@ -688,7 +759,7 @@ class PolicyNode(NodeLogic):
         """
         counted = [r for r in self.results if r.outcome in ('success', 'failure')]
         figures = rates((r.success, r.path_length) for r in counted)
-        outcomes = {k: sum(r.outcome == k for r in self.results) for k in _OUTCOMES}
+        outcomes = {k: sum(r.outcome == k for r in self.results) for k in OUTCOMES}
         return {
             'policy': self.policy_name,
             'backend': self.backend,
@@ -697,15 +768,18 @@ class PolicyNode(NodeLogic):
             'variant': self.config.variant,
             'episodes': len(self.results),
             'scheduled': len(self.schedule),
+            'rejected': dict(sorted(self.checks.rejected.items())),
+            'recorder_pauses': self.pauses,
+            'paused_s': self.paused_s,
             'counted': len(counted),
             'outcomes': outcomes,
             'sr': figures.sr,
             'apl': figures.apl,
             'apl_all': figures.apl_all,
             'latency_s': {
-                'request_to_view': _percentiles(self.view_latency_s),
-                'request_to_detection': _percentiles(self.request_latency_s),
-                'step_cycle': _percentiles(self.cycle_s),
+                'request_to_view': percentiles(self.view_latency_s),
+                'request_to_detection': percentiles(self.request_latency_s),
+                'step_cycle': percentiles(self.cycle_s),
             },
             'results': [asdict(r) for r in self.results],
         }
@@ -737,12 +811,12 @@ class PolicyNode(NodeLogic):
         self._closed = True
         if self._run is not None:
             self._end_abnormally(messages.ABORTED, 'policy: shut down in the middle of an episode')
-        if self._lock_fd is not None:
-            os.close(self._lock_fd)
-            self._lock_fd = None
+        self.checks.log.flush(everything=True)
+        if self.checks.rejected:
+            self.log.info(f'rejected: {dict(sorted(self.checks.rejected.items()))}')
+        self._journal.release()
 
-    def _write_journal(self, run: _Running) -> None:
-        n = len(run.plan.targets)
+    def _write_journal(self, run: RunningEpisode) -> None:
         state = {
             'session': self.session,
             'pid': os.getpid(),
@@ -751,15 +825,10 @@ class PolicyNode(NodeLogic):
             'targets': list(run.plan.targets),
             'step': len(run.actions),
             'view_index': run.view,
-            'identified': [bool(run.found >> i & 1) for i in range(n)],
+            'identified': run.identified(),
             'policy': self.policy_name,
         }
-        tmp = self._journal.with_name(f'.{self._journal.name}.tmp')
-        tmp.write_text(json.dumps(state), encoding='utf-8')
-        os.replace(tmp, self._journal)
-
-
-_OUTCOMES = ('success', 'failure', 'error', 'aborted')
+        self._journal.write(state)
 
 
 def _load_checkpoint(p: PolicyParams) -> tuple[Any, str, int]:
@@ -783,45 +852,6 @@ def _load_checkpoint(p: PolicyParams) -> tuple[Any, str, int]:
         raise ValueError(f'{p.checkpoint} takes {size} px observations, not {p.image_size}')
     greedy = load_policy(path, device=p.device, backend=p.backend)  # type: ignore[arg-type]
     return greedy, variant, size
-
-
-def _lock(journal: Path) -> int | None:
-    import fcntl
-
-    journal.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(journal.with_name(journal.name + '.lock'), os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        os.close(fd)
-        raise SessionLockedError(journal) from None
-    return fd
-
-
-def _read_journal(path: Path) -> dict[str, Any] | None:
-    try:
-        state = json.loads(path.read_text(encoding='utf-8'))
-    except FileNotFoundError:
-        return None
-    except (OSError, ValueError):
-        return {'episode_id': '', 'message': f'unreadable journal {path}'}
-    return state if isinstance(state, dict) else None
-
-
-def _clear_journal(path: Path) -> None:
-    path.unlink(missing_ok=True)
-
-
-def _percentiles(values: list[float]) -> dict[str, float | int | None]:
-    if not values:
-        return {'n': 0, 'p50': None, 'p99': None, 'mean': None}
-    arr = np.asarray(values)
-    return {
-        'n': int(arr.size),
-        'p50': float(np.percentile(arr, 50)),
-        'p99': float(np.percentile(arr, 99)),
-        'mean': float(arr.mean()),
-    }
 
 
 def _ms(value: float | None) -> str:
