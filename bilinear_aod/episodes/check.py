@@ -5,19 +5,32 @@ record, every chunk CRC, the data-section CRC, the summary, the message indexes,
 against our ``.msg`` files) and checks ``metadata.yaml`` against what the files hold. It
 reports each problem with its file offset and chunk number, and what is recoverable, by topic;
 :func:`~bilinear_aod.episodes.salvage.salvage_bag` copies what is.
+
+Then it reads what is readable, message by message: every message that does not decode as its
+schema says is named (``decode``), every episode with a gap in its protocol (a STEP, view,
+image, detection or NextView missing, no START or no terminal event) is named with what is
+missing (``protocol``), and the recorder's own loss counts (:mod:`~bilinear_aod.episodes.
+recording`) are reported (``loss``): a bag can be intact as a file and still not hold what the
+graph sent.
 """
 
 from __future__ import annotations
 
 from collections import Counter
 from pathlib import Path
+import warnings
 
 from bilinear_aod.episodes._layout import resolve
+from bilinear_aod.episodes.errors import BagError
 from bilinear_aod.episodes.metadata import (
     BagMetadata,
 )
+from bilinear_aod.episodes.reader import BagReader
+from bilinear_aod.episodes.recording import LOSS_KINDS
 from bilinear_aod.episodes.report import ERROR, WARNING, CheckReport, Problem
 from bilinear_aod.episodes.scan import scan_file
+from bilinear_aod.episodes.transitions import EpisodeAssembler
+from bilinear_aod.interfaces.messages import EPISODE_EVENT
 
 __all__ = ['check_bag']
 
@@ -103,7 +116,79 @@ def check_bag(path: str | Path) -> CheckReport:
             report.problems.append(Problem('format', f'cannot read: {exc}', str(file)))
     if layout.metadata is not None:
         _check_metadata(report, layout.metadata)
+    if any(f.profile for f in report.files):
+        _check_content(report)
     return report
+
+
+def _check_content(report: CheckReport) -> None:
+    """Decode every readable message, rebuild the episodes, read the recorder's counts."""
+    bag = str(report.path)
+
+    def add(kind: str, text: str, severity: str = ERROR) -> None:
+        report.problems.append(Problem(kind, text, bag, severity=severity))
+
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore')  # what it would warn about is reported here
+        try:
+            reader = BagReader(report.path, on_damage='ignore')
+        except BagError as exc:
+            add('format', f'cannot read the messages: {exc}')
+            return
+        with reader:
+            namespaces = sorted(
+                t.name.removesuffix('/episode')
+                for t in reader.topics.values()
+                if t.typename == EPISODE_EVENT and t.name.endswith('/episode')
+            )
+            assemblers = [EpisodeAssembler(namespace=ns or '/') for ns in namespaces]
+            episodes = []
+            try:
+                for message in reader.messages():
+                    for assembler in assemblers:
+                        episodes.extend(assembler.add(message))
+            except BagError as exc:  # e.g. a schema mismatch, reported by the scan too
+                add('schema', f'messages not read past this: {exc}')
+            for assembler in assemblers:
+                episodes.extend(assembler.finish())
+            for found in reader.undecodable_messages:
+                add(
+                    'decode',
+                    f'the message on {found.topic} at log time {found.log_time} does not '
+                    f'decode as its schema says ({found.error}); readers skip it, --salvage '
+                    'leaves it out',
+                )
+            extra = sum(reader.undecodable.values()) - len(reader.undecodable_messages)
+            if extra > 0:
+                add('decode', f'{extra} more undecodable messages')
+            status = reader.recorder_status()
+    report.undecodable = dict(reader.undecodable)
+    report.episodes = Counter(str(e.outcome) for e in episodes)
+    for episode in episodes:
+        if not episode.problems:
+            continue
+        report.incomplete.append(episode.episode_id)
+        # A gap in an episode that ended with END is a recording loss. One in an ERROR or
+        # ABORTED episode is what the graph did; an episode without its terminal event is
+        # where the bag starts or ends (or the recorder stopped) mid-episode.
+        add(
+            'protocol',
+            f'episode {episode.episode_id} ({episode.outcome}) is incomplete: '
+            + '; '.join(episode.problems),
+            ERROR if episode.counted else WARNING,
+        )
+    report.recorder = status
+    if status is not None:
+        for (kind, topic), n in sorted(status.losses.items()):
+            meaning = LOSS_KINDS.get(kind, 'lost')
+            add('loss', f'the recorder counted {n} messages on {topic} {meaning} ({kind})')
+        if not status.final:
+            add(
+                'loss',
+                'the recorder did not close the bag: its loss counts are those of its last '
+                'status record while running',
+                WARNING,
+            )
 
 
 # -- salvage ---------------------------------------------------------------------------------

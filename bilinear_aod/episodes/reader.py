@@ -35,6 +35,7 @@ from bilinear_aod.episodes.errors import (
     SchemaMismatchError,
 )
 from bilinear_aod.episodes.metadata import BagMetadata, OfferedQos, TopicInfo, parse_qos_profiles
+from bilinear_aod.episodes.recording import STATUS_RECORD, RecorderStatus
 from bilinear_aod.episodes.scan import scan_file
 from bilinear_aod.episodes.schema import (
     foreign_typestore,
@@ -44,9 +45,11 @@ from bilinear_aod.episodes.schema import (
 )
 from bilinear_aod.interfaces import cdr_deserialize, typestore
 
-__all__ = ['BagMessage', 'BagReader']
+__all__ = ['BagMessage', 'BagReader', 'UndecodableMessage', 'decode_error']
 
 _DAMAGE_MODES = ('warn', 'raise', 'ignore')
+_UNDECODABLE_MODES = ('skip', 'raise')
+_KEEP_UNDECODABLE = 100
 
 
 class BagMessage(NamedTuple):
@@ -64,6 +67,22 @@ class BagMessage(NamedTuple):
     """The CDR payload."""
     msg: Any
     """The decoded typestore object; ``None`` when read with ``raw=True``."""
+
+
+class UndecodableMessage(NamedTuple):
+    """A message that did not decode as its schema says (skipped by :class:`BagReader`)."""
+
+    file: str
+    """The ``.mcap`` it is in."""
+    topic: str
+    """Its topic."""
+    log_time: int
+    """Its log time, nanoseconds."""
+    error: str
+    """What the decoder said."""
+
+    def __str__(self) -> str:
+        return f'{self.topic} at log time {self.log_time}: {self.error}'
 
 
 @dataclass
@@ -91,6 +110,8 @@ class _FileIndex:
     start: int | None = None
     end: int | None = None
     problems: list[str] = field(default_factory=list)
+    metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list)
+    """(name, key/values) of its Metadata records, in file order."""
 
 
 def _index_from_summary(number: int, path: Path, f: IO[bytes], size: int) -> _FileIndex | None:
@@ -120,6 +141,14 @@ def _index_from_summary(number: int, path: Path, f: IO[bytes], size: int) -> _Fi
             )
         )
     index.counts = Counter(stats.channel_message_counts)
+    for entry in sorted(summary.metadata_indexes, key=lambda m: m.offset):
+        try:
+            head = _mcap.read_record_head(f, entry.offset, size)
+            body = _mcap.read_at(f, entry.offset + _mcap.RECORD_HEADER, head.length)
+            record = _mcap.parse_record(_mcap.OP_METADATA, body, entry.offset)
+        except _mcap.RecordError:
+            return None  # a damaged index: walk it
+        index.metadata.append((record.name, dict(record.metadata)))
     if stats.message_count:
         index.start, index.end = stats.message_start_time, stats.message_end_time
     return index
@@ -152,6 +181,7 @@ def _index_by_scanning(number: int, path: Path) -> _FileIndex:
     if times:
         index.start, index.end = min(times), max(times)
     index.problems = [str(p) for p in report.problems if p.severity == 'error']
+    index.metadata = [(name, dict(values)) for _, name, values in report.metadata_records]
     return index
 
 
@@ -166,17 +196,34 @@ class BagReader:
     :param validate_crcs: check each chunk's CRC as it is read.
     :param on_damage: what to do with a damaged part: ``'warn'`` (skip it with a
         :class:`BagDamageWarning`), ``'raise'`` (:class:`CorruptBagError`) or ``'ignore'``.
+    :param on_undecodable: what to do with a message that does not decode as its schema says:
+        ``'skip'`` it with a :class:`BagDecodeWarning` naming topic, log time and error, and
+        count it in :attr:`undecodable`; or ``'raise'`` a :class:`BagError`.
     :raises BagNotFoundError: where nothing is at ``path``.
     :raises NotABagError: where it is not an MCAP bag.
     :raises CorruptBagError: with ``on_damage='raise'``, where the bag is damaged.
     """
 
     def __init__(
-        self, path: str | Path, *, validate_crcs: bool = True, on_damage: str = 'warn'
+        self,
+        path: str | Path,
+        *,
+        validate_crcs: bool = True,
+        on_damage: str = 'warn',
+        on_undecodable: str = 'skip',
     ) -> None:
         if on_damage not in _DAMAGE_MODES:
             raise ValueError(f'on_damage must be one of {_DAMAGE_MODES}, got {on_damage!r}')
+        if on_undecodable not in _UNDECODABLE_MODES:
+            raise ValueError(
+                f'on_undecodable must be one of {_UNDECODABLE_MODES}, got {on_undecodable!r}'
+            )
         self._on_damage = on_damage
+        self._on_undecodable = on_undecodable
+        self.undecodable: Counter[str] = Counter()
+        """Messages skipped so far because they did not decode, per topic."""
+        self.undecodable_messages: list[UndecodableMessage] = []
+        """The first 100 of them, with log time and error."""
         self._validate = validate_crcs
         self._layout: BagLayout = resolve(path)
         self._files: list[_FileIndex] = []
@@ -223,6 +270,38 @@ class BagReader:
     def problems(self) -> list[str]:
         """What was found damaged while indexing it."""
         return [p for f in self._files for p in f.problems]
+
+    def metadata_records(self, name: str | None = None) -> list[dict[str, str]]:
+        """The key/values of the bag's MCAP Metadata records, in file order.
+
+        :param name: only records of this name; ``None`` for all.
+        :return: one dict per record.
+        """
+        return [dict(values) for f in self._files for n, values in f.metadata if name in (None, n)]
+
+    def recorder_status(self) -> RecorderStatus | None:
+        """The recorder's last loss counts (see :mod:`~bilinear_aod.episodes.recording`).
+
+        :return: the last status record of each file, summed; ``None`` where the bag has none
+            (recorded by another tool, or by a recorder older than the counts).
+        """
+        out: RecorderStatus | None = None
+        for f in self._files:
+            records = [v for n, v in f.metadata if n == STATUS_RECORD]
+            if not records:
+                continue
+            try:
+                last = RecorderStatus.from_metadata(records[-1])
+            except ValueError:
+                continue  # a malformed record is not a count; `bag check` reports it
+            if out is None:
+                out = last
+            else:
+                out.received += last.received
+                out.written += last.written
+                out.losses.update(last.losses)
+                out.final = out.final and last.final
+        return out
 
     @property
     def topics(self) -> dict[str, TopicInfo]:
@@ -318,7 +397,8 @@ class BagReader:
             our types was recorded with another definition (unless ``raw``). Topics that cannot
             be decoded otherwise (no schema, not CDR, a schema that does not parse) come with
             ``msg=None`` and a :class:`~bilinear_aod.episodes.errors.BagDecodeWarning`.
-        :raises BagError: where a message does not decode as its schema says.
+        :raises BagError: where a message does not decode as its schema says, with
+            ``on_undecodable='raise'`` (else it is skipped, warned about and counted).
         :raises CorruptBagError: with ``on_damage='raise'``, at a damaged chunk.
         """
         wanted = None if topics is None else {topics} if isinstance(topics, str) else set(topics)
@@ -330,16 +410,33 @@ class BagReader:
         return self._iterate(wanted, raw, log_time_order)
 
     def _decode(self, f: _FileIndex, channel: Any, data: bytes, log_time: int) -> Any:
+        """The decoded message; ``None`` where it is given raw, :data:`_SKIP` where it failed."""
         decoder = self._decoder(f, channel)
         if decoder is None:
             return None
         try:
             return decoder(data)
         except Exception as exc:  # rosbags raises assorted errors on malformed CDR
-            raise BagError(
-                f'{f.path}: the message on {channel.topic} at log time {log_time} does not '
-                f'decode as its schema says ({type(exc).__name__}: {exc}); read it with raw=True'
-            ) from exc
+            error = f'{type(exc).__name__}: {exc}'
+            if self._on_undecodable == 'raise':
+                raise BagError(
+                    f'{f.path}: the message on {channel.topic} at log time {log_time} does not '
+                    f'decode as its schema says ({error}); read it with raw=True'
+                ) from exc
+            self.undecodable[channel.topic] += 1
+            if len(self.undecodable_messages) < _KEEP_UNDECODABLE:
+                self.undecodable_messages.append(
+                    UndecodableMessage(str(f.path), channel.topic, log_time, error)
+                )
+            warnings.warn(
+                BagDecodeWarning(
+                    f'{f.path}: skipped the message on {channel.topic} at log time {log_time}: '
+                    f'it does not decode as its schema says ({error}); `bag check --salvage` '
+                    'copies the bag without it'
+                ),
+                stacklevel=4,
+            )
+            return _SKIP
 
     def _iterate(self, wanted: set[str] | None, raw: bool, ordered: bool) -> Iterator[BagMessage]:
         chunks = [c for f in self._files for c in f.chunks if self._may_hold(f, c, wanted)]
@@ -371,6 +468,8 @@ class BagReader:
             schema = f.schemas.get(channel.schema_id)
             typename = schema.name if schema is not None else ''
             msg = None if raw else self._decode(f, channel, data, log_time)
+            if msg is _SKIP:
+                continue
             yield BagMessage(channel.topic, typename, log_time, publish_time, data, msg)
 
     def _may_hold(self, f: _FileIndex, chunk: _Chunk, wanted: set[str] | None) -> bool:
@@ -519,6 +618,34 @@ def _decoder_for(
         return store.deserialize_cdr(data, name)
 
     return foreign
+
+
+def decode_error(path: str | Path, channel: Any, schema: Any, data: bytes) -> str | None:
+    """Why one message does not decode as its schema says, or ``None`` where it does.
+
+    :param path: the file it is in (for messages).
+    :param channel: its ``mcap`` Channel record.
+    :param schema: the channel's Schema record.
+    :param data: the CDR payload.
+    :return: the decoder's error; ``None`` also where no decoder can be built for the schema
+        (a foreign or unparsable schema: nothing to judge the message by).
+    """
+    if schema is None or channel.message_encoding != 'cdr':
+        return None
+    text = schema.data.decode('utf-8', 'replace')
+    try:
+        decoder = _decoder_for(str(path), channel.topic, schema.name, schema.encoding, text)
+    except BagError:
+        return None
+    try:
+        decoder(data)
+    except Exception as exc:  # rosbags raises assorted errors on malformed CDR
+        return f'{type(exc).__name__}: {exc}'
+    return None
+
+
+_SKIP = object()
+"""What :meth:`BagReader._decode` returns for a message it skipped."""
 
 
 class _UndecodableError(BagError):

@@ -14,6 +14,7 @@ from typing import Any
 
 from bilinear_aod.episodes import _mcap
 from bilinear_aod.episodes._layout import BagLayout
+from bilinear_aod.episodes.recording import RecorderStatus
 
 __all__ = ['ERROR', 'WARNING', 'ChunkReport', 'CheckReport', 'FileReport', 'Problem']
 
@@ -26,8 +27,9 @@ class Problem:
     """One thing wrong with a bag."""
 
     kind: str
-    """``truncated``, ``corrupt``, ``crc``, ``summary``, ``index``, ``metadata``, ``schema``
-    or ``format``."""
+    """``truncated``, ``corrupt``, ``crc``, ``summary``, ``index``, ``metadata``, ``schema``,
+    ``format``; ``decode`` (a message that does not decode), ``protocol`` (an episode with a
+    gap) or ``loss`` (what the recorder counted as not recorded)."""
     text: str
     """What is wrong, in words."""
     file: str
@@ -199,7 +201,15 @@ class CheckReport:
     layout: BagLayout | None
     files: list[FileReport] = field(default_factory=list)
     problems: list[Problem] = field(default_factory=list)
-    """Bag-level problems (layout, metadata.yaml); file problems are in ``files``."""
+    """Bag-level problems (layout, metadata.yaml, content); file problems are in ``files``."""
+    episodes: Counter[str] = field(default_factory=Counter)
+    """Episodes rebuilt from the readable messages, per outcome."""
+    incomplete: list[str] = field(default_factory=list)
+    """Ids of the episodes with a gap in their protocol (see the ``protocol`` problems)."""
+    undecodable: dict[str, int] = field(default_factory=dict)
+    """Messages that do not decode as their schema says, per topic."""
+    recorder: RecorderStatus | None = None
+    """The recorder's loss counts, where the bag carries them."""
 
     @property
     def all_problems(self) -> list[Problem]:
@@ -267,6 +277,10 @@ class CheckReport:
             'recoverable': dict(sorted(self.recovered().items())),
             'lost': dict(sorted(lost.items())),
             'lost_unknown': unknown,
+            'episodes': dict(sorted(self.episodes.items())),
+            'incomplete_episodes': list(self.incomplete),
+            'undecodable': dict(sorted(self.undecodable.items())),
+            'recorder': self.recorder.to_dict() if self.recorder is not None else None,
         }
 
     def describe(self) -> str:
@@ -293,6 +307,26 @@ class CheckReport:
                     '    plus whatever was in the chunk that was open when the writer stopped '
                     '(never written, cannot be counted)'
                 )
+        if self.episodes:
+            lines.append(
+                f'  episodes: {sum(self.episodes.values())} ('
+                + ', '.join(f'{k} {n}' for k, n in sorted(self.episodes.items()))
+                + f'), {len(self.incomplete)} incomplete'
+            )
+            if self.incomplete:
+                shown = ', '.join(self.incomplete[:20])
+                more = len(self.incomplete) - 20
+                shown += f' and {more} more' if more > 0 else ''
+                lines.append(f'    incomplete: {shown}')
+        if self.recorder is not None:
+            r = self.recorder
+            lines.append(
+                f'  recorder: received {r.received}, wrote {r.written}, lost {r.lost}'
+                + ('' if r.final else ' (as of its last status record: it did not close the bag)')
+            )
+            lines.extend(f'    {line}' for line in r.describe())
+        else:
+            lines.append('  recorder: no loss counts in the bag (another recorder wrote it)')
         if not self.ok:
             lines.append('  `bag check BAG --salvage OUT` copies the recoverable messages')
         return '\n'.join(lines)

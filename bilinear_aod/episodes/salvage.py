@@ -21,6 +21,7 @@ from bilinear_aod.episodes.metadata import (
     load_yaml,
     parse_qos_profiles,
 )
+from bilinear_aod.episodes.reader import UndecodableMessage, decode_error
 from bilinear_aod.episodes.report import CheckReport, FileReport
 from bilinear_aod.episodes.writer import BagWriter
 
@@ -41,6 +42,8 @@ class SalvageResult:
     """The check of the input it was based on."""
     skipped: Counter[str] = field(default_factory=Counter)
     """Messages of intact chunks that could not be copied (channel lost, not CDR)."""
+    undecodable: list[UndecodableMessage] = field(default_factory=list)
+    """Messages left out because they do not decode as their schema says."""
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
@@ -50,6 +53,7 @@ class SalvageResult:
             'chunks_kept': self.chunks_kept,
             'chunks_dropped': self.chunks_dropped,
             'skipped': dict(sorted(self.skipped.items())),
+            'undecodable': [m._asdict() for m in self.undecodable],
         }
 
 
@@ -76,12 +80,18 @@ class _Copier:
         self.writer = writer
         self.written: Counter[str] = Counter()
         self.skipped: Counter[str] = Counter()
+        self.undecodable: list[UndecodableMessage] = []
 
     def copy(self, f: FileReport, cid: int, log_time: int, publish_time: int, data: bytes) -> None:
         channel = f.channels.get(cid)
         schema = f.schemas.get(channel.schema_id) if channel is not None else None
         if channel is None or schema is None:
             self.skipped[f'channel {cid}'] += 1
+            return
+        error = decode_error(f.path, channel, schema, data)
+        if error is not None:
+            found = UndecodableMessage(str(f.path), channel.topic, log_time, error)
+            self.undecodable.append(found)
             return
         try:
             if channel.topic not in self.written:
@@ -108,6 +118,9 @@ def salvage_bag(
     path: str | Path, out: str | Path, *, report: CheckReport | None = None
 ) -> SalvageResult:
     """Copy every message of every intact chunk (and outside chunks) into a new bag.
+
+    A message that does not decode as its schema says is left out (see
+    :attr:`SalvageResult.undecodable`); one whose schema we cannot read is copied as it is.
 
     :param path: the damaged bag (folder or ``.mcap``); only read.
     :param out: the new bag folder; must not exist.
@@ -149,4 +162,6 @@ def salvage_bag(
                     body = _mcap.read_at(src, offset + _mcap.RECORD_HEADER, head.length)
                     cid, _, log_time, publish_time, data = _mcap.parse_message(body, offset)
                     copier.copy(f, cid, log_time, publish_time, data)
-    return SalvageResult(out, copier.written, kept, dropped, report, copier.skipped)
+    return SalvageResult(
+        out, copier.written, kept, dropped, report, copier.skipped, copier.undecodable
+    )

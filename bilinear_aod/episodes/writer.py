@@ -371,6 +371,26 @@ class BagWriter:
             self._end = max(self._end, log_time_ns)
         self._count += 1
 
+    def add_metadata(self, name: str, values: Mapping[str, str]) -> None:
+        """Write an MCAP Metadata record now (outside chunks, so it is on disk at once).
+
+        :param name: the record's name, e.g. ``bilinear_aod.recorder_status``.
+        :param values: its key/values.
+        :raises BagWriteError: after :meth:`finish`.
+        """
+        self._check_open()
+        self._writer.add_metadata(name, {str(k): str(v) for k, v in values.items()})
+
+    def set_custom_data(self, key: str, value: str) -> None:
+        """Set one ``custom_data`` entry of ``metadata.yaml`` (written by :meth:`finish`).
+
+        :param key: the key.
+        :param value: its value.
+        :raises BagWriteError: after :meth:`finish`.
+        """
+        self._check_open()
+        self._custom_data[str(key)] = str(value)
+
     def flush(self) -> None:
         """Close the open chunk now and hand it to the OS (e.g. at the end of an episode)."""
         self._check_open()
