@@ -325,15 +325,20 @@ def test_recorder_writes_payloads_as_received_and_flushes_after_each_episode(
     ]
     for topic, payload in payloads:
         handlers[topic](payload)
+    rec.drain()  # the writer thread has written what was queued
     assert rec.open_episodes == {'e1'}
     size = (tmp_path / 'bag' / 'bag_0.mcap').stat().st_size
     end = m.episode_event(3, m.END, episode_id='e1', success=True, path_length=0)
     handlers['episode'](encode(end, end.__msgtype__))
+    rec.drain()
     assert rec.open_episodes == set()
     assert (tmp_path / 'bag' / 'bag_0.mcap').stat().st_size > size + 100  # the chunk is out
     rec.close()
     rec.close()
-    assert check_bag(tmp_path / 'bag').ok
+    report = check_bag(tmp_path / 'bag')
+    # the file is intact; the hand-made episode has no detection, which the check names
+    assert [p.kind for p in report.errors] == ['protocol'] and report.incomplete == ['e1']
+    assert report.recorder is not None and report.recorder.written == 3
     with BagReader(tmp_path / 'bag') as reader:
         got = [(x.topic, x.data) for x in reader.messages(raw=True)]
     assert got == [
@@ -371,6 +376,7 @@ def test_recorder_records_the_graph_under_any_namespace(tmp_path: Path, namespac
     image = m.image(np.zeros((4, 4, 3), np.uint8), 2)
     handlers['episode'](encode(start, start.__msgtype__))
     handlers['image'](encode(image, image.__msgtype__))
+    rec.drain()
     assert rec.open_episodes == {'e1'}
     rec.close()
     assert check_bag(tmp_path / 'bag').ok

@@ -35,7 +35,9 @@ def register(subparsers: Any) -> None:
         help='topics, time range, episodes and SR/APL per policy',
         description='Topics with types and counts, duration, start and end, episodes by '
         'outcome, and the success rate (SR) and average path length (APL) of each behaviour '
-        'policy. APL is over successful episodes; APL(all) over every episode that ended.',
+        'policy. APL is over successful episodes; APL(all) over every episode that ended. '
+        'Also what the recorder counted as lost, and each message that does not decode as its '
+        'schema says (skipped, with a warning).',
     )
     info.add_argument('bag', type=Path, metavar='BAG', help='bag folder or .mcap file')
     info.add_argument('--json', action='store_true', help='print one JSON object')
@@ -44,15 +46,20 @@ def register(subparsers: Any) -> None:
         'check',
         help='verify structure, CRCs, indexes and metadata; salvage a damaged bag',
         description='Verify the structure, the data-section and chunk CRCs, the message and '
-        'chunk indexes, the summary and metadata.yaml, and each schema against our .msg files. '
-        'Exits 1 when anything is damaged or wrong. The input is never modified.',
+        'chunk indexes, the summary and metadata.yaml, and each schema against our .msg files; '
+        'then decode every message, rebuild the episodes and name each one with a gap (a STEP, '
+        'view, image, detection or NextView missing), and report what the recorder counted as '
+        'lost. Exits 1 when anything is damaged or wrong, when a message does not decode, when '
+        'an episode that ended is incomplete, or when the recorder lost messages. The input is '
+        'never modified.',
     )
     check.add_argument('bag', type=Path, metavar='BAG', help='bag folder or .mcap file')
     check.add_argument(
         '--salvage',
         type=Path,
         metavar='OUT',
-        help='write every intact chunk into a new bag folder OUT (must not exist)',
+        help='write every intact chunk into a new bag folder OUT (must not exist), leaving out '
+        'messages that do not decode',
     )
     check.add_argument('--json', action='store_true', help='print one JSON object')
     check.set_defaults(func=run_check)
@@ -76,6 +83,7 @@ def bag_info(path: Path) -> dict[str, Any]:
         stats = episode_stats(iter_episodes(reader, events_only=True))
         meta = reader.metadata
         outcomes = {o.value: sum(s.outcomes[o] for s in stats.values()) for o in Outcome}
+        status = reader.recorder_status()
         return {
             'path': str(path),
             'files': [{'path': str(f), 'size': f.stat().st_size} for f in reader.files],
@@ -95,6 +103,9 @@ def bag_info(path: Path) -> dict[str, Any]:
             'policies': [s.to_dict() for s in stats.values()],
             'damaged': reader.damaged,
             'problems': reader.problems,
+            'undecodable': [m._asdict() for m in reader.undecodable_messages],
+            'undecodable_count': sum(reader.undecodable.values()),
+            'recorder': status.to_dict() if status is not None else None,
         }
 
 
@@ -142,6 +153,20 @@ def run_info(args: argparse.Namespace) -> int:
                 f'{_num(p["sr"], ".3f"):>6}  {_num(p["apl"], ".2f"):>6}  '
                 f'{_num(p["apl_all"], ".2f"):>8}'
             )
+    rec = info['recorder']
+    if rec is not None:
+        state = '' if rec['final'] else ' (as of its last status record: it did not close the bag)'
+        out.append(
+            f'recorder:   received {rec["received"]}, wrote {rec["written"]}, '
+            f'lost {rec["lost"]}{state}'
+        )
+        out.extend(f'  {x["kind"]} {x["topic"]}: {x["count"]}' for x in rec['losses'])
+    if info['undecodable_count']:
+        out.append(
+            f'UNDECODABLE: {info["undecodable_count"]} messages skipped (not counted above):'
+        )
+        for m in info['undecodable']:
+            out.append(f'  {m["topic"]} at log time {m["log_time"]}: {m["error"]}')
     if info['damaged']:
         out.append(
             f'DAMAGED: {len(info["problems"])} problems; run `bilinear-aod bag check '
@@ -174,4 +199,6 @@ def run_check(args: argparse.Namespace) -> int:
             )
             for topic, n in sorted(result.skipped.items()):
                 print(f'  not copied: {n} messages on {topic}', file=sys.stderr)
+            for found in result.undecodable:
+                print(f'  left out (does not decode): {found}', file=sys.stderr)
     return 0 if report.ok else 1

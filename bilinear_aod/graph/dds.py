@@ -417,6 +417,19 @@ class Subscription:
         """Number of writers this reader is matched with now."""
         return self._live('query').get_subscription_matched_status().current_count
 
+    def loss_counts(self) -> dict[str, int]:
+        """What the reader's DDS statuses count as lost since it was created.
+
+        :return: ``sample_lost`` (SAMPLE_LOST: samples that never reached the reader, e.g. a
+            writer's history overwrote them before they were resent) and ``sample_rejected``
+            (SAMPLE_REJECTED: samples refused for lack of resources) totals.
+        """
+        reader = self._live('query')
+        return {
+            'sample_lost': int(reader.get_sample_lost_status().total_count),
+            'sample_rejected': int(reader.get_sample_rejected_status().total_count),
+        }
+
     def wait_for_publishers(self, count: int = 1, timeout: float = 5.0) -> bool:
         """Block until ``count`` writers have matched.
 

@@ -92,6 +92,7 @@ class NodeRun:
         self._stop = threading.Event()
         self.publishers: dict[str, Publisher] = {}
         self.subscriptions: dict[str, Subscription] = {}
+        self._losses: dict[tuple[str, str], int] = {}
         ports = Ports(
             publish=self._publish, log=self.log, matched=self._matched, namespace=bus.namespace
         )
@@ -118,6 +119,15 @@ class NodeRun:
         sub = self.subscriptions.get(topic)
         return 0 if sub is None else sub.matched() - (topic in self.publishers)
 
+    def report_losses(self) -> None:
+        """Hand the DDS sample-lost / sample-rejected counts that grew to the node."""
+        for topic, sub in self.subscriptions.items():
+            for kind, total in sub.loss_counts().items():
+                new = total - self._losses.get((topic, kind), 0)
+                if new > 0:
+                    self._losses[(topic, kind)] = total
+                    self.node.on_transport_loss(topic, kind, new)
+
     def stop(self) -> None:
         """Make :meth:`spin` return (thread- and signal-safe)."""
         self._stop.set()
@@ -131,6 +141,7 @@ class NodeRun:
             if self._stop.is_set():
                 break
             node.tick()
+            self.report_losses()
             if self.wiring.done:
                 break
 
@@ -142,6 +153,7 @@ class NodeRun:
             for i in range(100):
                 if not self.bus.spin_once(0.0) and i > 0:
                     break
+            self.report_losses()
             self.node.close()
             deadline = time.monotonic() + _FLUSH_S
             for pub in self.publishers.values():

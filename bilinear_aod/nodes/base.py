@@ -14,7 +14,9 @@ needs from :func:`build_node` (or :func:`wire` for a logic object it was handed)
 - route :attr:`Ports.publish` to those publishers, and :attr:`Ports.matched` to their match
   counts;
 - call :meth:`NodeLogic.tick` about every :attr:`NodeLogic.tick_period_s` seconds (timeouts,
-  start-up), stop when :attr:`Wiring.done`, and call :meth:`NodeLogic.close` on shutdown.
+  start-up), stop when :attr:`Wiring.done`, and call :meth:`NodeLogic.close` on shutdown;
+- report the samples its middleware says were lost on a subscription to
+  :meth:`NodeLogic.on_transport_loss`.
 """
 
 from __future__ import annotations
@@ -174,6 +176,19 @@ class NodeLogic:
 
     def tick(self) -> None:
         """Periodic work (timeouts, start-up); the default does nothing."""
+
+    def on_transport_loss(self, topic: str, kind: str, count: int) -> None:
+        """The transport says samples on a topic were lost before the node could take them.
+
+        Transports report what their middleware counts (DDS SAMPLE_LOST and SAMPLE_REJECTED
+        statuses, rclpy's ``message_lost`` event), at most once per tick per topic and kind.
+        The default logs a warning; the recorder counts them into its bag.
+
+        :param topic: relative topic name.
+        :param kind: ``sample_lost`` or ``sample_rejected``.
+        :param count: samples since the last report.
+        """
+        self.log.warning(f'the transport lost {count} sample(s) on {topic} ({kind})')
 
     @property
     def finished(self) -> bool:

@@ -2,7 +2,20 @@
 
 It subscribes *raw* to every topic of :data:`bilinear_aod.interfaces.TOPICS` (or the ones
 named) and writes each payload's CDR bytes unchanged with :class:`~bilinear_aod.episodes.
-BagWriter`, the receive time as log time. The open chunk is closed and handed to the operating
+BagWriter`, the receive time as log time.
+
+It never loses a message silently. The receiving (DDS) thread only stamps each payload and
+puts it on a bounded writer queue (``queue_messages``, ``queue_bytes``); a writer thread
+checks that it decodes as its schema says (strings UTF-8 included) and writes it. Every message
+it does not write is counted by kind and topic (:data:`~bilinear_aod.episodes.recording.
+LOSS_KINDS`: the transport's DDS sample-lost and sample-rejected counts, queue overflow,
+undecodable, refused by the writer), logged as a warning at most once per second per kind and
+topic (with the count since the last line), and written into the bag as an MCAP Metadata record
+(:class:`~bilinear_aod.episodes.recording.RecorderStatus`, every ``status_period_s`` while the
+counts change, and at close) and into ``metadata.yaml``'s ``custom_data``; ``bag check`` and
+``bag info`` report them.
+
+The open chunk is closed and handed to the operating
 system after every ``END``, ``ERROR`` or ``ABORTED`` event, so a recorder killed with
 ``SIGKILL`` leaves a bag that :func:`~bilinear_aod.episodes.check_bag` and
 :func:`~bilinear_aod.episodes.salvage_bag` read up to the last finished episode (the writer
@@ -12,12 +25,16 @@ statistics and ``metadata.yaml``.
 
 from __future__ import annotations
 
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+import threading
+from typing import Any, NamedTuple
 
+from bilinear_aod.episodes.errors import BagError
+from bilinear_aod.episodes.recording import LOSS_KINDS, STATUS_RECORD, RecorderStatus
 from bilinear_aod.episodes.writer import (
     DEFAULT_CHUNK_SIZE,
     DEFAULT_MAX_CHUNK_DURATION_NS,
@@ -26,9 +43,10 @@ from bilinear_aod.episodes.writer import (
 from bilinear_aod.interfaces import NAMESPACE, TOPICS, messages
 from bilinear_aod.interfaces import topic as graph_topic
 from bilinear_aod.interfaces.codec import decode
+from bilinear_aod.interfaces.errors import WireError
 from bilinear_aod.nodes.base import NodeLogic, Ports
 
-__all__ = ['EpisodeRecorder', 'RecorderParams', 'default_bag_path']
+__all__ = ['EpisodeRecorder', 'RateLimitedLog', 'RecorderParams', 'default_bag_path']
 
 _TERMINAL = (messages.END, messages.ERROR, messages.ABORTED)
 
@@ -64,12 +82,27 @@ class RecorderParams:
     """Seconds of log time after which a chunk is closed even if it is small."""
     fsync: bool = False
     """Also fsync every chunk (survives power loss, not only a crash)."""
+    queue_messages: int = 10_000
+    """Messages the writer queue holds while the writer thread is busy (a full queue drops
+    what comes and counts it, ``queue_overflow``); 0: write on the receiving thread."""
+    queue_bytes: int = 1 << 30
+    """Payload bytes the writer queue holds at most (a message larger than that is still taken
+    when the queue is empty)."""
+    check_decoding: bool = True
+    """Decode each message as its schema says before writing it, and refuse (count and log)
+    one that does not, so that no single message makes the bag unreadable."""
+    status_period_s: float = 1.0
+    """Seconds between the loss-count records written into the bag while the counts change."""
 
     def __post_init__(self) -> None:
         if self.compression not in ('zstd', 'lz4', 'none'):
             raise ValueError(f'compression must be zstd, lz4 or none, got {self.compression!r}')
         if self.chunk_size < 1 or self.max_chunk_duration_s <= 0:
             raise ValueError('chunk_size and max_chunk_duration_s must be positive')
+        if self.queue_messages < 0 or self.queue_bytes < 1 or self.status_period_s <= 0:
+            raise ValueError(
+                'queue_messages must be >= 0, queue_bytes and status_period_s positive'
+            )
         known = {t.name for t in TOPICS}
         unknown = sorted(set(self.topic_names()) - known)
         if unknown:
@@ -84,8 +117,56 @@ class RecorderParams:
         ]
 
 
+class _Item(NamedTuple):
+    topic: str
+    typename: str
+    payload: bytes
+    log_time: int
+
+
+_STOP = object()
+
+
+class RateLimitedLog:
+    """Logs a warning at most once per ``period_s`` per key, with the count since the last line.
+
+    :param log: where to log.
+    :param monotonic: the clock, seconds.
+    :param period_s: seconds between two lines of one key.
+    """
+
+    def __init__(self, log: Any, monotonic: Callable[[], float], period_s: float = 1.0) -> None:
+        self._log = log
+        self._monotonic = monotonic
+        self._period = period_s
+        self._last: dict[str, float] = {}
+        self._held: Counter[str] = Counter()
+        self._lock = threading.Lock()
+
+    def warning(self, key: str, count: int, text: str) -> bool:
+        """Count ``count`` events of ``key``; log ``text`` if the key's period has passed.
+
+        :param key: what is counted (e.g. ``queue_overflow /aod/image``).
+        :param count: events now.
+        :param text: the line; ``(N in all since the last report)`` is added when more than
+            ``count`` events were held back.
+        :return: whether it logged.
+        """
+        with self._lock:
+            now = self._monotonic()
+            self._held[key] += count
+            last = self._last.get(key)
+            if last is not None and now - last < self._period:
+                return False
+            held = self._held.pop(key)
+            self._last[key] = now
+        extra = f' ({held} in all since the last report)' if held > count else ''
+        self._log.warning(text + extra)
+        return True
+
+
 class EpisodeRecorder(NodeLogic):
-    """Writes what it receives into a bag.
+    """Writes what it receives into a bag, and counts what it does not.
 
     :param params: its parameters.
     :param ports: its ports; bag topics are ``<ports.namespace>/<topic>``.
@@ -115,6 +196,23 @@ class EpisodeRecorder(NodeLogic):
         self.episodes_closed = 0
         """Terminal events recorded."""
         self._open: set[str] = set()
+        self._lock = threading.Lock()
+        self._status = RecorderStatus()
+        self._status_written: dict[str, str] | None = None
+        self._status_due = ports.monotonic()
+        self._warn = RateLimitedLog(self.log, ports.monotonic)
+        self._queue: deque[_Item] = deque()
+        self._queued_bytes = 0
+        self._busy = False
+        self._wake = threading.Condition(self._lock)
+        self._thread: threading.Thread | None = None
+        self._threaded = params.queue_messages > 0
+        self._closing = False
+        if self._threaded:
+            self._thread = threading.Thread(
+                target=self._run, name=f'{self.NAME}-writer', daemon=True
+            )
+            self._thread.start()
         self.log.info(f'recording {", ".join(params.topic_names())} into {self.path}')
 
     @property
@@ -127,6 +225,13 @@ class EpisodeRecorder(NodeLogic):
         """Episodes with a START and no terminal event yet."""
         return set(self._open)
 
+    @property
+    def status(self) -> RecorderStatus:
+        """A copy of its counts now."""
+        with self._lock:
+            s = self._status
+            return RecorderStatus(s.received, s.written, Counter(s.losses), s.final)
+
     def subscriptions(self) -> dict[str, Callable[[Any], None]]:
         """A raw handler per recorded topic."""
         return {name: self._writer_for(name) for name in self.params.topic_names()}
@@ -134,43 +239,174 @@ class EpisodeRecorder(NodeLogic):
     def _writer_for(self, name: str) -> Callable[[Any], None]:
         # the type follows from the relative name, whatever namespace the graph runs in
         topic, typename = f'{self.namespace}/{name}', graph_topic(name).typename
-        if name == 'episode':
-            return lambda payload: self.on_episode(payload, topic)
         return lambda payload: self.write(topic, payload, typename)
 
+    # -- the receiving thread ----------------------------------------------------------------
+
     def write(self, topic: str, payload: bytes, typename: str | None = None) -> None:
-        """Record one payload at the current time.
+        """Take one payload at the current time: queue it for the writer (or write it now).
 
         :param topic: absolute topic name, in any namespace.
         :param payload: the CDR bytes as received.
         :param typename: its type; ``None``: the graph's type of ``topic``'s last name.
         """
-        if self.bag.finished:
-            return
         if typename is None:
             typename = graph_topic(topic.rsplit('/', 1)[-1]).typename
-        self.bag.write(topic, bytes(payload), self.ports.now_ns(), typename)
+        item = _Item(topic, typename, bytes(payload), self.ports.now_ns())
+        with self._lock:
+            self._status.received += 1
+            if self._closing:
+                why = 'the recorder is closing'
+            elif not self._threaded:
+                why = ''
+            elif len(self._queue) >= self.params.queue_messages or (
+                self._queue and self._queued_bytes + len(item.payload) > self.params.queue_bytes
+            ):
+                self._status.losses[('queue_overflow', topic)] += 1
+                why = f'the writer queue is full ({len(self._queue)} messages, '
+                why += f'{self._queued_bytes} bytes)'
+            else:
+                self._queue.append(item)
+                self._queued_bytes += len(item.payload)
+                self._wake.notify()
+                return
+        if self._closing:
+            self._count_loss('write_failed', item, why)
+        elif why:
+            self._loss_warning('queue_overflow', topic, 1, why)
+        else:
+            self._store(item)
 
-    def on_episode(self, payload: bytes, topic: str = NAMESPACE + '/episode') -> None:
-        """Record an episode event; flush the bag after a terminal one."""
-        self.write(topic, payload, messages.EPISODE_EVENT)
-        try:
-            event = decode(payload, messages.EPISODE_EVENT)
-        except Exception as exc:  # noqa: BLE001 - recorded as it came; only bookkeeping lost
-            self.log.warning(f'recorded an undecodable episode event: {exc}')
+    def on_transport_loss(self, topic: str, kind: str, count: int) -> None:
+        """Count samples the transport lost or rejected before the recorder had them.
+
+        :param topic: relative topic name.
+        :param kind: ``sample_lost`` or ``sample_rejected``.
+        :param count: samples since the last report.
+        """
+        if count <= 0:
             return
+        where = f'{self.namespace}/{topic.removeprefix(self.namespace + "/").lstrip("/")}'
+        with self._lock:
+            self._status.losses[(kind, where)] += count
+        self._loss_warning(kind, where, count, 'reported by DDS')
+
+    def tick(self) -> None:
+        """Without a writer thread: write the loss counts into the bag when due."""
+        if not self._threaded and not self._closing:
+            with self._lock:
+                self._write_status()
+
+    # -- the writer ---------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        period = self.params.status_period_s
+        while True:
+            with self._lock:
+                if not self._queue:
+                    self._busy = False
+                    self._wake.notify_all()
+                    self._wake.wait(period)
+                if self._queue and self._queue[0] is _STOP:
+                    self._queue.popleft()
+                    self._busy = False
+                    self._wake.notify_all()
+                    return
+                item = self._queue.popleft() if self._queue else None
+                if item is not None:
+                    self._queued_bytes -= len(item.payload)
+                    self._busy = True
+            if item is not None:
+                self._store(item)
+            with self._lock:
+                self._write_status()
+
+    def _store(self, item: _Item) -> None:
+        """Check and write one message (the writer thread, or the receiving one without it)."""
+        event = None
+        if self.params.check_decoding or item.typename == messages.EPISODE_EVENT:
+            try:
+                msg = decode(item.payload, item.typename)
+            except WireError as exc:
+                self._count_loss('undecodable', item, f'it does not decode: {exc}')
+                return
+            if item.typename == messages.EPISODE_EVENT:
+                event = msg
+        try:
+            if self.bag.finished:
+                raise BagError(f'bag {self.path} is finished')
+            self.bag.write(item.topic, item.payload, item.log_time, item.typename)
+        except (BagError, OSError) as exc:
+            self._count_loss('write_failed', item, f'the bag writer refused it: {exc}')
+            return
+        with self._lock:
+            self._status.written += 1
+        if event is not None:
+            self._bookkeep(event)
+
+    def _bookkeep(self, event: Any) -> None:
         if int(event.event) == messages.START:
             self._open.add(event.episode_id)
         elif int(event.event) in _TERMINAL:
             self._open.discard(event.episode_id)
             self.episodes_closed += 1
-            if not self.bag.finished:
-                self.bag.flush()
+            self.bag.flush()
+
+    def _count_loss(self, kind: str, item: _Item, why: str) -> None:
+        with self._lock:
+            self._status.losses[(kind, item.topic)] += 1
+        self._loss_warning(kind, item.topic, 1, f'the message at log time {item.log_time}: {why}')
+
+    def _loss_warning(self, kind: str, topic: str, count: int, why: str) -> None:
+        self._warn.warning(
+            f'{kind} {topic}',
+            count,
+            f'did not record {count} message(s) on {topic} ({kind}: {LOSS_KINDS[kind]}); '
+            f'{why}; counted in the bag',
+        )
+
+    def _write_status(self, final: bool = False) -> None:
+        """Write the counts as a Metadata record when due and changed (caller holds the lock)."""
+        now = self.ports.monotonic()
+        if self.bag.finished or (not final and now < self._status_due):
+            return
+        self._status_due = now + self.params.status_period_s
+        self._status.final = final
+        values = self._status.to_metadata()
+        if values == self._status_written:
+            return
+        try:
+            self.bag.add_metadata(STATUS_RECORD, values)
+        except (BagError, OSError) as exc:
+            self.log.error(f'cannot write the loss counts into {self.path}: {exc}')
+            return
+        self._status_written = values
+
+    def drain(self) -> None:
+        """Block until the writer has written (or refused) everything queued so far."""
+        with self._lock:
+            while self._threaded and self._thread is not None and (self._queue or self._busy):
+                self._wake.wait()
 
     def close(self) -> None:
-        """Finish the bag (summary, statistics, ``metadata.yaml``). Safe to call twice."""
+        """Write what is queued, finish the bag (summary, statistics, loss counts,
+        ``metadata.yaml``). Safe to call twice."""
+        with self._lock:
+            self._closing = True
+            thread, self._thread = self._thread, None
+            if thread is not None:
+                self._queue.append(_STOP)  # type: ignore[arg-type]
+                self._wake.notify_all()
+        if thread is not None:
+            thread.join()
         if self.bag.finished:
             return
+        with self._lock:
+            self._write_status(final=True)
+            status = self._status
+        for key, value in status.to_metadata().items():
+            self.bag.set_custom_data(f'{STATUS_RECORD}.{key}', value)
         self.bag.finish()
         left = f'; {len(self._open)} episodes left open' if self._open else ''
-        self.log.info(f'wrote {self.bag.message_count} messages to {self.path}{left}')
+        lost = f'; did not record {status.lost} (counted in the bag)' if status.lost else ''
+        self.log.info(f'wrote {self.bag.message_count} messages to {self.path}{left}{lost}')

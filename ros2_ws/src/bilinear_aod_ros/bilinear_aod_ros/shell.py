@@ -19,8 +19,9 @@ The rclpy shell around a ``bilinear_aod.nodes`` logic class, shared by the four 
 (its default, and its docstring as the ``ParameterDescriptor`` description), builds the
 dataclass from the values and the logic with ``bilinear_aod.nodes.build_node``, creates the
 subscriptions and publishers its wiring asks for (``raw=True`` for the recorder, which wants
-the CDR bytes), converts messages with :mod:`bilinear_aod_ros.convert`, and calls the logic's
-``tick`` from a timer. :func:`main` is the Jazzy ``main()``.
+the CDR bytes), converts messages with :mod:`bilinear_aod_ros.convert`, hands each
+subscription's ``message_lost`` QoS event to the logic's ``on_transport_loss``, and calls the
+logic's ``tick`` from a timer. :func:`main` is the Jazzy ``main()``.
 """
 
 import signal
@@ -32,6 +33,7 @@ from bilinear_aod.nodes.params import build_params, param_specs
 from bilinear_aod_ros.convert import from_ros, ros_class, to_ros
 from rcl_interfaces.msg import ParameterDescriptor
 import rclpy
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -69,7 +71,15 @@ class LogicNode(Node):
         raw = self.wiring.raw
         callback = handler if raw else (lambda msg: handler(from_ros(msg, typename)))
         depth = self.wiring.subscription_depth
-        self.create_subscription(ros_class(typename), name, callback, depth, raw=raw)
+        # rmw reports DDS SAMPLE_LOST as message_lost (rmw has no SAMPLE_REJECTED event)
+        events = SubscriptionEventCallbacks(
+            message_lost=lambda info: self.logic.on_transport_loss(
+                name, 'sample_lost', info.total_count_change
+            )
+        )
+        self.create_subscription(
+            ros_class(typename), name, callback, depth, raw=raw, event_callbacks=events
+        )
 
     def _advertise(self, name):
         self._publishers_by_topic[name] = self.create_publisher(

@@ -100,3 +100,11 @@
     max_chunk_duration_s: 1.0
     # Also fsync every chunk (survives power loss, not only a crash).
     fsync: false
+    # Messages the writer queue holds while the writer thread is busy (overflow is counted).
+    queue_messages: 10000
+    # Payload bytes the writer queue holds at most.
+    queue_bytes: 1073741824
+    # Refuse (count and log) a message that does not decode as its schema says.
+    check_decoding: true
+    # Seconds between the loss-count records written into the bag while the counts change.
+    status_period_s: 1.0
