@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-import dataclasses
 import json
 from pathlib import Path
 from typing import Any
 import warnings
 
+from _hostile import poisoned_event
 import pytest
 
 from bilinear_aod.cli import main
@@ -24,18 +24,8 @@ from bilinear_aod.episodes import (
 )
 from bilinear_aod.episodes.synthetic import write_synthetic_bag
 from bilinear_aod.interfaces import messages as m
-from bilinear_aod.interfaces.codec import encode
 
 OUTCOMES = ['success', 'failure', 'success', 'error']
-
-
-def poisoned_event(stamp: int) -> bytes:
-    """A well-formed EpisodeEvent whose header frame_id is not UTF-8 (the issue's probe)."""
-    event = m.episode_event(stamp, m.START, episode_id='forged-1', scene_id='000001')
-    event = dataclasses.replace(event, header=m.header(stamp, frame_id='ABCD'))
-    payload = encode(event, m.EPISODE_EVENT)
-    assert payload.count(b'ABCD') == 1
-    return payload.replace(b'ABCD', b'\xff\xfe\xfd\xfc')
 
 
 def copy_bag(
