@@ -153,3 +153,42 @@ def test_impossible_queue_settings_are_refused() -> None:
         RecorderParams(queue_messages=-1)
     with pytest.raises(ValueError, match='queue_bytes'):
         RecorderParams(queue_bytes=0)
+
+
+def test_over_dds_a_burst_and_a_poisoned_event_are_recorded_or_counted(tmp_path: Path) -> None:
+    from test_graph_runner import private_domain
+
+    from bilinear_aod.graph import dds
+    from bilinear_aod.graph.runner import NodeRun, node_class, node_params
+
+    cls = node_class('recorder')
+    params = node_params(cls, values={'output': str(tmp_path / 'bag')})
+    domain = private_domain()
+    with (
+        dds.Bus('episode_recorder', domain_id=domain, discovery_range='LOCALHOST') as bus,
+        dds.Bus('injector', domain_id=domain, discovery_range='LOCALHOST') as peer,
+    ):
+        run = NodeRun(cls, params, bus)
+        thread = threading.Thread(target=run.spin)
+        thread.start()
+        try:
+            images, events = peer.publisher('image'), peer.publisher('episode')
+            assert images.wait_for_subscribers(1, 30) and events.wait_for_subscribers(1, 30)
+            for i in range(40):  # the burst: KEEP_LAST 10 and one thread lost 30
+                images.publish_raw(image_payload(i))
+            events.publish_raw(poisoned_event(1))
+            assert images.flush(30) and events.flush(30)  # in the recorder's reader caches
+            assert run.subscriptions['image'].loss_counts() == {
+                'sample_lost': 0,
+                'sample_rejected': 0,
+            }
+        finally:
+            run.stop()
+            thread.join(30)
+            run.close()
+    rec = run.node
+    assert isinstance(rec, EpisodeRecorder)
+    status = rec.status
+    assert status.received == 41 == status.written + status.lost
+    assert status.losses[('undecodable', '/aod/episode')] == 1
+    assert bag_images(tmp_path / 'bag') == 40 - status.losses[('queue_overflow', '/aod/image')]
