@@ -95,6 +95,15 @@ def _print_table(result: dict[str, Any]) -> None:
         f'{fmt(cycle["p50"] and cycle["p50"] * 1e3, ".2f")} ms, '
         f'p99 {fmt(cycle["p99"] and cycle["p99"] * 1e3, ".2f")} ms'
     )
+    rec = result.get('recorder')
+    if rec is not None and rec['lost']:
+        print(f'recorder: did not record {rec["lost"]} of {rec["received"]} messages')
+    if result.get('incomplete_episodes'):
+        print(f'incomplete episodes in the bag: {len(result["incomplete_episodes"])}')
+    if result.get('undecodable'):
+        print(f'undecodable messages skipped: {sum(result["undecodable"].values())}')
+    for problem in result.get('bag_problems', []):
+        print(f'  {problem}')
 
 
 def _run(args: argparse.Namespace) -> int:

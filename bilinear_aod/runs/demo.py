@@ -132,6 +132,10 @@ def run_demo(
         'bag': str(bag),
         'logs': str(logs),
         'bag_ok': report.ok,
+        'bag_problems': [str(p) for p in report.errors][:20],
+        'recorder': report.recorder.to_dict() if report.recorder is not None else None,
+        'incomplete_episodes': list(report.incomplete),
+        'undecodable': dict(report.undecodable),
         'seconds': elapsed,
         'graph': graph_rows,
         'policy_summary': {
