@@ -114,6 +114,24 @@ def test_each_node_module_is_a_thin_shell_over_its_logic_class() -> None:
     assert 'inspect' not in shell  # the shell contract (nodes.base.build_node) says it all
 
 
+def test_the_shell_hands_each_subscriptions_message_lost_event_to_the_logic() -> None:
+    # source-level: rclpy is not here. rmw maps DDS SAMPLE_LOST to rclpy's message_lost event
+    tree = ast.parse((PKG / 'bilinear_aod_ros' / 'shell.py').read_text())
+    calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call)]
+    (events,) = [c for c in calls if getattr(c.func, 'id', '') == 'SubscriptionEventCallbacks']
+    lost = _kw(events, 'message_lost')
+    assert isinstance(lost, ast.Lambda)
+    (handed,) = [
+        c
+        for c in ast.walk(lost)
+        if isinstance(c, ast.Call) and getattr(c.func, 'attr', '') == 'on_transport_loss'
+    ]
+    assert ast.literal_eval(handed.args[1]) == 'sample_lost'
+    assert ast.unparse(handed.args[2]).endswith('.total_count_change')
+    (create,) = [c for c in calls if getattr(c.func, 'attr', '') == 'create_subscription']
+    assert any(k.arg == 'event_callbacks' for k in create.keywords)
+
+
 def test_config_yaml_holds_valid_parameters_of_every_node() -> None:
     data = yaml.safe_load((PKG / 'config' / 'aod.yaml').read_text())
     # Keyed so that they reach the nodes under the default namespace and under any other.

@@ -223,7 +223,8 @@ class EpisodeRecorder(NodeLogic):
     @property
     def open_episodes(self) -> set[str]:
         """Episodes with a START and no terminal event yet."""
-        return set(self._open)
+        with self._lock:
+            return set(self._open)
 
     @property
     def status(self) -> RecorderStatus:
@@ -345,11 +346,14 @@ class EpisodeRecorder(NodeLogic):
             self._bookkeep(event)
 
     def _bookkeep(self, event: Any) -> None:
-        if int(event.event) == messages.START:
-            self._open.add(event.episode_id)
-        elif int(event.event) in _TERMINAL:
-            self._open.discard(event.episode_id)
-            self.episodes_closed += 1
+        kind = int(event.event)
+        with self._lock:
+            if kind == messages.START:
+                self._open.add(event.episode_id)
+            elif kind in _TERMINAL:
+                self._open.discard(event.episode_id)
+                self.episodes_closed += 1
+        if kind in _TERMINAL:
             self.bag.flush()
 
     def _count_loss(self, kind: str, item: _Item, why: str) -> None:
