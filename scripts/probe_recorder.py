@@ -5,7 +5,7 @@ synthetic scenes) on a free DDS domain, waits until episodes run, injects hostil
 cyclonedds directly (its own participant and writers, raw CDR through ``ddspy_write``), lets
 the schedule finish, and then compares what the policy ran with what the bag holds::
 
-    .venv/bin/python scripts/probe_recorder.py --data data/synth --probes burst big utf8
+    PYTHONPATH=. .venv/bin/python scripts/probe_recorder.py --data data/synth --probes burst big utf8
 
 ``burst``: 40 valid images at once; ``big``: one 50 MB image (4096 x 4096 rgb8); ``utf8``:
 one well-formed EpisodeEvent whose frame_id is not UTF-8. It prints one JSON object per probe.
@@ -25,13 +25,14 @@ import warnings
 
 from cyclonedds._clayer import ddspy_write
 from cyclonedds.core import Policy, Qos
-from cyclonedds.domain import DomainParticipant
+from cyclonedds.domain import Domain, DomainParticipant
 from cyclonedds.pub import DataWriter
 from cyclonedds.topic import Topic
 from cyclonedds.util import duration
 import numpy as np
 
 from bilinear_aod.episodes import BagReader, check_bag, episode_stats, iter_episodes
+from bilinear_aod.graph.dds import DiscoveryRange, discovery_config
 from bilinear_aod.graph.launch import GraphLauncher, free_domain
 from bilinear_aod.graph.types import idl_struct
 from bilinear_aod.interfaces import messages as m
@@ -91,11 +92,14 @@ def run_probe(probe: str, data: Path, episodes: int, work: Path) -> dict[str, An
         graph.start('viewpoint-server', {'data': str(data)})
         graph.start('detector', {'data': str(data)})
         graph.start('policy', policy)
+        # the launcher's nodes discover on LOCALHOST only (its default): so must the injector
+        dds_domain = Domain(domain, discovery_config(DiscoveryRange.LOCALHOST))
         participant = DomainParticipant(domain)
         writer = _writer(participant, topic, typename)
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 60
         while writer.get_publication_matched_status().current_count < 1:
-            assert time.monotonic() < deadline, 'nobody subscribed'
+            if time.monotonic() > deadline:
+                raise SystemExit(f'probe {probe}: no reader of {topic} matched in 60 s')
             time.sleep(0.1)
         time.sleep(3.0)  # episodes are running by now
         for payload in payloads:
@@ -103,8 +107,9 @@ def run_probe(probe: str, data: Path, episodes: int, work: Path) -> dict[str, An
         writer.wait_for_acks(duration(seconds=30))
         while graph.wait('policy', 0.5) is None:
             pass
-        rss = _peak_rss_mb(graph.nodes['recorder'].proc.pid)
+        rss = _peak_rss_mb(graph.nodes['episode_recorder'].proc.pid)
         graph.stop()
+        del writer, participant, dds_domain
     summary = json.loads((logs / 'summary.json').read_text())
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter('always')
