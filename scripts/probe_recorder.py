@@ -5,10 +5,12 @@ synthetic scenes) on a free DDS domain, waits until episodes run, injects hostil
 cyclonedds directly (its own participant and writers, raw CDR through ``ddspy_write``), lets
 the schedule finish, and then compares what the policy ran with what the bag holds::
 
-    PYTHONPATH=. .venv/bin/python scripts/probe_recorder.py --data data/synth --probes burst big utf8
+    PYTHONPATH=. .venv/bin/python scripts/probe_recorder.py --probes burst flood big utf8
 
-``burst``: 40 valid images at once; ``big``: one 50 MB image (4096 x 4096 rgb8); ``utf8``:
-one well-formed EpisodeEvent whose frame_id is not UTF-8. It prints one JSON object per probe.
+``burst``: 40 valid images at once; ``flood``: 20,000 small images as fast as the writer goes
+(more than the readers' 1,000-deep history and the injector's KEEP_LAST 10 writer history);
+``big``: one 50 MB image (4096 x 4096 rgb8); ``utf8``: one well-formed EpisodeEvent whose
+frame_id is not UTF-8. It prints one JSON object per probe.
 """
 
 from __future__ import annotations
@@ -52,6 +54,12 @@ def _payloads(probe: str) -> tuple[str, str, list[bytes]]:
         out = []
         for i in range(40):
             img = m.image(np.full((64, 64, 3), i, np.uint8), 1_000 + i)
+            out.append(encode(img, img.__msgtype__))
+        return 'image', 'sensor_msgs/msg/Image', out
+    if probe == 'flood':
+        out = []
+        for i in range(20_000):
+            img = m.image(np.full((8, 8, 3), i % 256, np.uint8), 10_000 + i)
             out.append(encode(img, img.__msgtype__))
         return 'image', 'sensor_msgs/msg/Image', out
     if probe == 'big':
@@ -138,7 +146,7 @@ def main() -> None:
     """Parse the arguments and run the probes."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--data', type=Path, default=Path('data/synth'))
-    parser.add_argument('--probes', nargs='+', default=['burst', 'big', 'utf8'])
+    parser.add_argument('--probes', nargs='+', default=['burst', 'flood', 'big', 'utf8'])
     parser.add_argument('--episodes', type=int, default=600)
     parser.add_argument('--work', type=Path, default=None)
     args = parser.parse_args()
