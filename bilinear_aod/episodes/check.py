@@ -143,12 +143,14 @@ def _check_content(report: CheckReport) -> None:
             )
             assemblers = [EpisodeAssembler(namespace=ns or '/') for ns in namespaces]
             episodes = []
+            # a topic recorded with another definition is reported by the scan already
+            readable = set(reader.topics) - set(reader.schema_problems())
             try:
-                for message in reader.messages():
+                for message in reader.messages(readable):
                     for assembler in assemblers:
                         episodes.extend(assembler.add(message))
-            except BagError as exc:  # e.g. a schema mismatch, reported by the scan too
-                add('schema', f'messages not read past this: {exc}')
+            except BagError as exc:
+                add('format', f'messages not read past this: {exc}')
             for assembler in assemblers:
                 episodes.extend(assembler.finish())
             for found in reader.undecodable_messages:
