@@ -27,7 +27,6 @@ import pytest
 from bilinear_aod.envs import make_aod_env
 from bilinear_aod.envs.baselines import make_baseline
 from bilinear_aod.episodes import check_bag, iter_episodes, salvage_bag
-from bilinear_aod.episodes.errors import BagError
 from bilinear_aod.evaluate import evaluate
 from bilinear_aod.graph import dds
 from bilinear_aod.graph.launch import GraphLauncher
@@ -312,12 +311,12 @@ def test_hostile_messages_alter_no_episode_and_are_each_logged_and_counted(
     assert ', dropped 0 unserved' in logs['viewpoint_server']
     # the bag: the real session's episodes as the policy ran them
     session = summary['session']
-    try:
-        mine = [e for e in iter_episodes(bag, images=False) if e.episode_id.startswith(session)]
-    except BagError as exc:  # the recorded non-UTF-8 event: the recorder/bag half of issue 14
-        pytest.xfail(f'the bag readers do not yet skip an undecodable message: {exc}')
+    mine = [e for e in iter_episodes(bag, images=False) if e.episode_id.startswith(session)]
     assert [e.episode_id for e in mine] == [r['episode_id'] for r in got]
     assert [e.view_indices for e in mine] == [r['views'] for r in got]
+    # the recorder refused the non-UTF-8 event and counted it; bag check names that loss
+    report = check_bag(bag)
+    assert any(p.kind == 'loss' and '(undecodable)' in p.text for p in report.problems), report
 
 
 def test_a_killed_recorder_pauses_the_policy_and_no_episode_goes_unrecorded(

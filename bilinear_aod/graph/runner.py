@@ -92,6 +92,7 @@ class NodeRun:
         self._stop = threading.Event()
         self.publishers: dict[str, Publisher] = {}
         self.subscriptions: dict[str, Subscription] = {}
+        self._losses: dict[tuple[str, str], int] = {}
         ports = Ports(
             publish=self._publish,
             log=self.log,
@@ -132,6 +133,15 @@ class NodeRun:
         pub = self.publishers.get(topic)
         return pub is not None and pub.flush(timeout_s)
 
+    def report_losses(self) -> None:
+        """Hand the DDS sample-lost / sample-rejected counts that grew to the node."""
+        for topic, sub in self.subscriptions.items():
+            for kind, total in sub.loss_counts().items():
+                new = total - self._losses.get((topic, kind), 0)
+                if new > 0:
+                    self._losses[(topic, kind)] = total
+                    self.node.on_transport_loss(topic, kind, new)
+
     def stop(self) -> None:
         """Make :meth:`spin` return (thread- and signal-safe)."""
         self._stop.set()
@@ -146,6 +156,7 @@ class NodeRun:
                 break
             node.flush()
             node.tick()
+            self.report_losses()
             if self.wiring.done:
                 break
 
@@ -157,6 +168,7 @@ class NodeRun:
             for i in range(100):
                 if not self.bus.spin_once(0.0) and i > 0:
                     break
+            self.report_losses()
             self.node.close()
             deadline = time.monotonic() + _FLUSH_S
             for pub in self.publishers.values():

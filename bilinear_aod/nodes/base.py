@@ -18,7 +18,9 @@ needs from :func:`build_node` (or :func:`wire` for a logic object it was handed)
 - call :meth:`NodeLogic.flush` once it has handed over the messages that were waiting (after
   each wake-up; after each message where the transport has no batches);
 - call :meth:`NodeLogic.tick` about every :attr:`NodeLogic.tick_period_s` seconds (timeouts,
-  start-up), stop when :attr:`Wiring.done`, and call :meth:`NodeLogic.close` on shutdown.
+  start-up), stop when :attr:`Wiring.done`, and call :meth:`NodeLogic.close` on shutdown;
+- report the samples its middleware says were lost on a subscription to
+  :meth:`NodeLogic.on_transport_loss`.
 
 A node whose parameters are :class:`~bilinear_aod.nodes.guard.InputLimits` gets an
 :class:`~bilinear_aod.nodes.guard.InputGuard` (:attr:`NodeLogic.guard`): its handlers see only
@@ -222,6 +224,19 @@ class NodeLogic:
             self.guard.undecodable(topic, error)
         else:
             self.log.warning(f'dropped a sample on {topic} that does not decode: {error}')
+
+    def on_transport_loss(self, topic: str, kind: str, count: int) -> None:
+        """The transport says samples on a topic were lost before the node could take them.
+
+        Transports report what their middleware counts (DDS SAMPLE_LOST and SAMPLE_REJECTED
+        statuses, rclpy's ``message_lost`` event), at most once per tick per topic and kind.
+        The default logs a warning; the recorder counts them into its bag.
+
+        :param topic: relative topic name.
+        :param kind: ``sample_lost`` or ``sample_rejected``.
+        :param count: samples since the last report.
+        """
+        self.log.warning(f'the transport lost {count} sample(s) on {topic} ({kind})')
 
     @property
     def finished(self) -> bool:

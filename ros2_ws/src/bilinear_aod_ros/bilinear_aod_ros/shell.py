@@ -21,8 +21,9 @@ dataclass from the values and the logic with ``bilinear_aod.nodes.build_node``, 
 subscriptions and publishers its wiring asks for (``raw=True`` for the recorder, which wants
 the CDR bytes; raw too for a node with input bounds, which are checked on the CDR bytes before
 ``rclpy.serialization.deserialize_message``), converts messages with
-:mod:`bilinear_aod_ros.convert`, calls the logic's ``flush`` after each message and its
-``tick`` from a timer. :func:`main` is the Jazzy ``main()``.
+:mod:`bilinear_aod_ros.convert`, hands each subscription's ``message_lost`` QoS event to the
+logic's ``on_transport_loss``, calls the logic's ``flush`` after each message and its ``tick``
+from a timer. :func:`main` is the Jazzy ``main()``.
 """
 
 import functools
@@ -36,6 +37,7 @@ from bilinear_aod_ros.convert import from_ros, ros_class, to_ros
 from rcl_interfaces.msg import ParameterDescriptor
 import rclpy
 from rclpy.duration import Duration
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
@@ -77,7 +79,15 @@ class LogicNode(Node):
         raw = self.wiring.raw or self.logic.guard is not None
         callback = functools.partial(self._deliver, name, typename, handler)
         depth = self.wiring.subscription_depth
-        self.create_subscription(ros_class(typename), name, callback, depth, raw=raw)
+        # rmw reports DDS SAMPLE_LOST as message_lost (rmw has no SAMPLE_REJECTED event)
+        events = SubscriptionEventCallbacks(
+            message_lost=lambda info: self.logic.on_transport_loss(
+                name, 'sample_lost', info.total_count_change
+            )
+        )
+        self.create_subscription(
+            ros_class(typename), name, callback, depth, raw=raw, event_callbacks=events
+        )
         self._subscribed.add(name)
 
     def _deliver(self, name, typename, handler, msg):
