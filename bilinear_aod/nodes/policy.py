@@ -152,13 +152,19 @@ class PolicyParams(InputLimits):
     wait_for_recorder: bool = True
     """Wait for a subscriber of ``/aod/episode`` (the recorder) before the first episode."""
     require_recorder: bool = False
-    """Run an episode only while a recorder is matched on ``/aod/episode`` and acknowledges
-    the events: wait for one before each episode, and pause (not fail) when it disappears,
-    closing the episode in flight ABORTED and running it again once a recorder is back."""
+    """Run episodes only while a recorder is matched on ``/aod/episode`` and acknowledges
+    their events: wait for one before starting, and pause (not fail) when it disappears,
+    closing the episode in flight ABORTED and running it again, with every finished episode the
+    recorder has not yet acknowledged, once a recorder is back."""
     recorder_ack_timeout_s: float = 1.0
-    """``require_recorder``: seconds the recorder has to acknowledge the last episode's events
-    before the next episode starts; a recorder that does not is taken as gone (a killed one
-    stays matched until its lease expires)."""
+    """``require_recorder``: seconds the recorder has to acknowledge the events written so far
+    at each confirmation; a recorder that does not is taken as gone (a killed one stays matched
+    until its lease expires)."""
+    recorder_confirm_every: int = 20
+    """``require_recorder``: finished episodes between two confirmations (and the last one of
+    the schedule). A confirmation blocks until the recorder acknowledges, which takes about one
+    DDS heartbeat period (0.1-0.2 s); the episodes since the last confirmation count only once
+    it succeeds, and run again if it fails."""
     exit_when_done: bool = False
     """Exit once the schedule is done (after logging the summary)."""
     journal: str = ''
@@ -197,6 +203,8 @@ class PolicyParams(InputLimits):
             raise ValueError('view_timeout_s must be > 0, the start-up times >= 0')
         if self.recorder_ack_timeout_s <= 0:
             raise ValueError('recorder_ack_timeout_s must be > 0')
+        if self.recorder_confirm_every < 1:
+            raise ValueError('recorder_confirm_every must be >= 1')
 
     def journal_path(self) -> Path:
         """The journal file in use."""
@@ -254,6 +262,7 @@ class PolicyNode(NodeLogic):
         self.session = secrets.token_hex(4)
         """Random id of this process's session: the prefix of its episode ids."""
         self.results: list[EpisodeResult] = []
+        self._unconfirmed = 0  # finished episodes at the end of results the recorder may lack
         """Finished episodes, in order."""
         self.request_latency_s: list[float] = []
         """Per served view: request published -> image, viewpoint and detection all here."""
@@ -413,8 +422,32 @@ class PolicyNode(NodeLogic):
             return False
         return self.ports.acked('episode', ack_timeout_s)
 
+    def _confirm_recorded(self) -> bool:
+        """Whether the recorder acknowledged every event so far; if not, the episodes finished
+        since the last confirmation run again and the policy pauses."""
+        if self._unconfirmed and not self._recorder_present(self.params.recorder_ack_timeout_s):
+            self._pause("the recorder did not acknowledge the episodes' events")
+            return False
+        self._unconfirmed = 0
+        return True
+
+    def _requeue_unconfirmed(self, why: str) -> None:
+        """The finished episodes the recorder has not acknowledged do not count: run them
+        again (they are the last ones finished, so their plans are just before ``_next``)."""
+        n, self._unconfirmed = self._unconfirmed, 0
+        if not n:
+            return
+        for result in self.results[len(self.results) - n :]:
+            result.outcome, result.message = 'aborted', f'policy: {why}; it will run again'
+        self._next -= n
+        self.log.warning(
+            f'{n} finished episode(s) not acknowledged by the recorder ({why}) will run again'
+        )
+
     def _pause(self, why: str) -> None:
-        """Stop running episodes until a recorder is back; re-run the one in flight."""
+        """Stop running episodes until a recorder is back; re-run the one in flight and those
+        the recorder has not acknowledged."""
+        self._requeue_unconfirmed(why)
         self.pauses += 1
         self._paused_at = self.ports.monotonic()
         self._state = 'paused'
@@ -456,8 +489,8 @@ class PolicyNode(NodeLogic):
 
     def _start_next(self) -> None:
         while self._next < len(self.schedule):
-            if not self._recorder_present(self.params.recorder_ack_timeout_s):
-                self._pause('no recorder matched on episode, or it did not acknowledge the events')
+            if self.params.require_recorder and self.ports.matched('pub', 'episode') < 1:
+                self._pause('no recorder matched on episode')
                 return
             plan = self.schedule[self._next]
             self._next += 1
@@ -654,15 +687,15 @@ class PolicyNode(NodeLogic):
                 'episode',
                 self._event(messages.END, run, success=success, path_length=step),
             )
-            if not self._recorder_present(self.params.recorder_ack_timeout_s):
-                # ran, but nothing is known to hold its events: it does not count, and runs again
-                why = "the recorder did not acknowledge the episode's events"
-                self.log.warning(f'{run.episode_id}: {why}; it will run again')
-                self._finish(run, 'aborted', f'policy: {why}')
-                self._next -= 1
-                self._pause(why)
-                return
             self._finish(run, 'success' if success else 'failure')
+            if self.params.require_recorder:
+                # it counts once the recorder acknowledges its events, or runs again
+                self._unconfirmed += 1
+                last = self._next >= len(self.schedule)
+                if (
+                    last or self._unconfirmed >= self.params.recorder_confirm_every
+                ) and not self._confirm_recorded():
+                    return
             self._start_next()
             return
         self._write_journal(run)

@@ -120,6 +120,7 @@
     # the next episode starts; a recorder that does not is taken as gone (a killed one stays
     # matched until its lease expires).
     recorder_ack_timeout_s: 1.0
+    recorder_confirm_every: 20
     # Widest image accepted, pixels; wider ones are dropped before use (with a warning).
     max_image_width: 4096
     # Tallest image accepted, pixels.
