@@ -10,7 +10,7 @@ counted at the action limit.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 import hashlib
 from typing import Any
@@ -217,10 +217,13 @@ def evaluate(
     progress: bool = False,
     on_episode: Callable[[EpisodeRecord], None] | None = None,
     start_stride: int = 1,
+    plans: Sequence[EpisodePlan] | None = None,
 ) -> EvalResult:
     """Run one episode from every start view of every scene of the env.
 
-    :param env: the env (its scenes are the split).
+    :param env: the env (its scenes are the split); any env with its ``reset(options=...)``
+        and ``step`` contract serves with ``plans`` given (the recorded views of the offline
+        trainer's bag selection, :class:`bilinear_aod.train_offline.RecordedEnv`).
     :param policy: the policy.
     :param split: split name for the report.
     :param seed: seeds the policy per episode (random policy, epsilon).
@@ -228,14 +231,19 @@ def evaluate(
     :param progress: show a progress bar.
     :param on_episode: called after each episode.
     :param start_stride: use every ``start_stride``-th start view of each scene (1: all).
+    :param plans: run these episodes instead of the start-view schedule (``scene_ids``,
+        ``seed`` and ``start_stride`` are then unused).
     :return: the result.
     """
-    ids = list(scene_ids) if scene_ids is not None else env.scene_ids
-    plans = start_plans((env.task(sid) for sid in ids), seed, start_stride)
+    if plans is None:
+        ids = list(scene_ids) if scene_ids is not None else env.scene_ids
+        plans = start_plans((env.task(sid) for sid in ids), seed, start_stride)
     result = EvalResult(getattr(policy, 'name', type(policy).__name__), split, env.config.variant)
     for plan in tqdm(plans, desc=f'evaluate {result.policy}', disable=not progress, unit='ep'):
         sid, start = plan.scene_id, plan.start_view
-        obs, info = env.reset(options={'scene_id': sid, 'start_view': start})
+        obs, info = env.reset(
+            options={'scene_id': sid, 'start_view': start, 'targets': plan.targets}
+        )
         policy.reset(plan.seed)
         views, actions = [start], []
         done = False

@@ -10,7 +10,13 @@ from bilinear_aod.cli import CliError
 from bilinear_aod.cli._common import add_compute_args, add_data_arg, add_json_arg, emit_json
 from bilinear_aod.paths import default_data_dir
 
-__all__ = ['register']
+__all__ = ['BEST_LIVE_DIR', 'LIVE_SR', 'register']
+
+BEST_LIVE_DIR = 'best_live'
+"""The live-selected copy's folder when the bag selection holds ``best/``."""
+
+LIVE_SR = 'select/sr_seen'
+"""The live selection's metric: greedy SR on the seen scenes of the dataset."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -25,9 +31,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         help='train a DQN from recorded episode bags (no environment)',
         description="Rebuild (s, a, r, s', done) from the bags' /aod/image, /aod/next_view, "
         '/aod/episode and /aod/detection, fill the replay buffer with them and run DQN updates '
-        'on that fixed data. Writes the same run folder as online training. With --data, '
-        'the result is evaluated in-process on the unseen scenes beside the behaviour '
-        'policies recorded in the bags.',
+        'on that fixed data. Writes the same run folder as online training. Model selection '
+        'from the bags alone (--select-from-bags): a seeded share of the recorded episodes is '
+        'held out of the replay buffer, and every --select-every updates the greedy policy is '
+        "rolled out from each held-out episode's start view on the views the bags recorded "
+        "(the task's moves are known; a move to a view never recorded counts as a failure); "
+        'the best pessimistic SR is kept in OUT/best/. Live selection (--select-every alone, '
+        'or --select-live beside the bag selection) plays the seen scenes of --data instead. '
+        'With --data, the result is evaluated in-process on the unseen scenes beside the '
+        'random and oracle policies.',
     )
     p.add_argument('--bags', nargs='+', type=Path, required=True, help='episode bags')
     p.add_argument('--task', default='aod-map', choices=AOD_TASKS)
@@ -46,8 +58,35 @@ def register(sub: argparse._SubParsersAction) -> None:
         '--select-every',
         type=int,
         default=None,
-        help='every N updates, evaluate the greedy policy in-process on the seen scenes of '
-        '--data and keep the best in OUT/best/ (model selection on the training scenes)',
+        help='every N updates, score the greedy policy and keep the best: alone, in-process '
+        'on the seen scenes of --data into OUT/best/ (live selection); with '
+        '--select-from-bags, on the held-out episodes into OUT/best/',
+    )
+    p.add_argument(
+        '--select-from-bags',
+        action='store_true',
+        help='model selection from the bags alone: hold out --holdout of the episodes and keep '
+        'the best pessimistic SR of their starts on the recorded views in OUT/best/ (needs '
+        '--select-every; no dataset folder)',
+    )
+    p.add_argument(
+        '--holdout',
+        type=float,
+        default=0.2,
+        help='with --select-from-bags: share of the episodes held out of training (0.2)',
+    )
+    p.add_argument(
+        '--holdout-by',
+        choices=('episode', 'scene'),
+        default='episode',
+        help="with --select-from-bags: hold out that share of each behaviour's episodes, or "
+        'every episode of that share of the scenes (default episode)',
+    )
+    p.add_argument(
+        '--select-live',
+        action='store_true',
+        help='with --select-from-bags: also select live on the seen scenes of --data, into '
+        'OUT/best_live/ (the two selections side by side)',
     )
     p.add_argument(
         '--select-stride',
@@ -69,12 +108,23 @@ def _run(args: argparse.Namespace) -> int:
 
     from bilinear_aod.experiments import BUDGETS
     from bilinear_aod.nets import QNetConfig
-    from bilinear_aod.train_offline import OfflineConfig, train_offline
+    from bilinear_aod.train import BEST_DIR
+    from bilinear_aod.train_offline import BAG_SR, OfflineConfig, train_offline
 
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.select_every is not None and args.select_every < 1:
         raise CliError('--select-every must be >= 1')
+    if (args.select_from_bags or args.select_live) and args.select_every is None:
+        raise CliError('--select-from-bags and --select-live need --select-every N')
+    if args.select_live and not args.select_from_bags:
+        raise CliError(
+            '--select-live goes with --select-from-bags (alone, --select-every is live)'
+        )
+    if args.select_from_bags and not 0.0 < args.holdout < 1.0:
+        raise CliError(
+            f'--holdout must be a share strictly between 0 and 1 (e.g. 0.2), got {args.holdout}'
+        )
     if args.select_stride < 1:
         raise CliError('--select-stride must be >= 1')
     if args.gamma is not None and not 0.0 < args.gamma <= 1.0:
@@ -93,7 +143,13 @@ def _run(args: argparse.Namespace) -> int:
     dqn = budget.dqn_config(args.task, args.seed, **overrides)
     net = QNetConfig.from_dict({**budget.net.to_dict(), 'kind': args.policy})
     image_size = args.image_size or budget.image_size
-    callback = _selection(args, image_size) if args.select_every else None
+    live = bool(args.select_every) and (args.select_live or not args.select_from_bags)
+    callback = _selection(args, image_size) if live else None
+    copies: dict[str, str] = {}
+    if args.select_from_bags:
+        copies[BEST_DIR] = BAG_SR
+    if live:
+        copies[BEST_LIVE_DIR if args.select_from_bags else BEST_DIR] = LIVE_SR
     cfg = OfflineConfig(
         updates=args.updates,
         target_sync_updates=args.sync,
@@ -101,7 +157,10 @@ def _run(args: argparse.Namespace) -> int:
         image_size=image_size,
         policies=tuple(args.behaviour) if args.behaviour else None,
         progress=not args.json,
-        keep_best='select/sr_seen' if args.select_every else None,
+        keep_best=copies or None,
+        holdout=args.holdout if args.select_from_bags else 0.0,
+        holdout_by=args.holdout_by,
+        holdout_seed=args.seed,
     )
     result = train_offline(
         args.bags,
@@ -121,6 +180,11 @@ def _run(args: argparse.Namespace) -> int:
         'episodes_by_policy': result.episodes_by_policy,
         'updates': cfg.updates,
         'best': result.best,
+        'selection': {
+            folder: {'metric': metric, **result.bests.get(folder, {})}
+            for folder, metric in copies.items()
+        },
+        'holdout': result.holdout,
         'seconds': result.history[-1]['seconds'] if result.history else None,
     }
     if not args.no_eval:
@@ -138,11 +202,17 @@ def _run(args: argparse.Namespace) -> int:
                 f'  {row["policy"]:>10} on {row["split"]}: SR {row["sr"]:.1%}, '
                 f'APL {row["apl"]:.2f}'
             )
-        if result.best is not None:
-            print(
-                f'  best on the seen scenes after {result.best["updates"]:.0f} updates '
-                f'(SR {result.best["select/sr_seen"]:.1%}): {result.run_dir / "best"}'
-            )
+        labels = {
+            BAG_SR: 'best pessimistic SR of the held-out starts on the recorded views',
+            LIVE_SR: 'best SR on the seen scenes (live)',
+        }
+        for folder, metric in copies.items():
+            kept = result.bests.get(folder)
+            if kept is not None:
+                print(
+                    f'  {folder}: {labels[metric]} after {kept["updates"]:.0f} updates '
+                    f'(SR {kept[metric]:.1%}): {result.run_dir / folder}'
+                )
         print(f'run folder: {result.run_dir}')
     return 0
 
@@ -159,13 +229,12 @@ def _evaluate(args: argparse.Namespace, result: Any, image_size: int) -> list[di
     env = make_aod_env(
         data, split='unseen', variant=task_variant(args.task), image_size=image_size
     )
-    learned = [QPolicy(result.agent.greedy_policy(), f'offline-{args.policy}')]
-    if result.best is not None:
-        from bilinear_aod.agents.checkpoint import load_policy
-        from bilinear_aod.train import BEST_DIR
+    from bilinear_aod.agents.checkpoint import load_policy
 
-        best = load_policy(result.run_dir / BEST_DIR)
-        learned.append(QPolicy(best, f'offline-{args.policy}-best'))
+    learned = [QPolicy(result.agent.greedy_policy(), f'offline-{args.policy}')]
+    for folder in result.bests:
+        copy = load_policy(result.run_dir / folder)
+        learned.append(QPolicy(copy, f'offline-{args.policy}-{folder.replace("_", "-")}'))
     rows = []
     for pol in (*learned, make_baseline('random', env, 0), make_baseline('oracle', env)):
         rows.append(evaluate(env, pol, split='unseen').summary())
@@ -187,6 +256,6 @@ def _selection(args: argparse.Namespace, image_size: int) -> Any:
         result = evaluate(
             env, QPolicy(agent.greedy_policy()), split='seen', start_stride=args.select_stride
         )
-        return {'select/sr_seen': result.sr, 'select/apl_seen': result.apl}
+        return {LIVE_SR: result.sr, 'select/apl_seen': result.apl}
 
     return select
