@@ -266,3 +266,33 @@ def test_the_cli_keeps_the_bag_selected_and_the_live_selected_copies_labelled(
     for folder, metric in (('best', BAG_SR), ('best_live', 'select/sr_seen')):
         config = json.loads((out / folder / 'config.json').read_text())
         assert config['extra']['best']['metric'] == metric
+
+
+@pytest.mark.slow
+def test_mop2_rollouts_on_the_recorded_views_are_the_live_ones(
+    tmp_path: Path, synth_root: Path
+) -> None:
+    report = collect(
+        behaviour='random', variant='mop2', episodes=80, data=synth_root, split='seen', seed=4,
+        out=tmp_path / 'mop2', quiet=True,
+    )  # fmt: skip
+    bag = Path(report['bag'])
+    views = _views(bag, 'mop2')
+    live = make_aod_env(synth_root, split='seen', variant='mop2', image_size=IMAGE)
+    selection = _selection(bag, views)
+    selection.plans = selection.plans[:30]
+    for plan in selection.plans[:20]:  # image and box channels (targets still to find)
+        obs, _ = live.reset(options={'scene_id': plan.scene_id, 'start_view': plan.start_view})
+        found = views.found_at(plan.scene_id, plan.start_view, plan.targets)
+        got = views.observation(plan.scene_id, plan.start_view, plan.targets, found)
+        assert obs.shape == (6, IMAGE, IMAGE) and np.array_equal(obs, got)
+    untrained = DQNAgent(DQNConfig.for_task('aod', seed=0), NET, (6, IMAGE, IMAGE), 4)
+    for policy in (make_baseline('random', live, 0), QPolicy(untrained.greedy_policy())):
+        bag_run, off = selection.rollouts(policy)
+        ref = evaluate(live, policy, plans=selection.plans)
+        for b, r, went_off in zip(bag_run.episodes, ref.episodes, off):
+            if went_off:
+                assert not b.success and b.views == r.views[: len(b.views)]
+            else:
+                assert (b.views, b.actions, b.success) == (r.views, r.actions, r.success)
+        assert sum(off) < len(off)
