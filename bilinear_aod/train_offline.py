@@ -597,11 +597,21 @@ def train_offline(
                 )
             transitions.extend(episode_transitions(ep, obs_fn))
             by_policy[ep.policy] = by_policy.get(ep.policy, 0) + 1
-    selection = (
-        BagSelection(RecordedEnv(views), list(plans.values()), held, cfg.holdout_by)
-        if views is not None
-        else None
-    )
+    selection = None
+    if views is not None:
+        # a start where the targets are already identified has nothing to score (an episode
+        # recorded with start_views='all'); the env refuses it as AODEnv does
+        starts = [
+            p
+            for p in plans.values()
+            if views.found_at(p.scene_id, p.start_view, p.targets) != (1 << len(p.targets)) - 1
+        ]
+        if not starts:
+            raise HoldoutError(
+                'every held-out episode starts where its targets are already identified: '
+                'nothing to select on; record episodes that start unidentified'
+            )
+        selection = BagSelection(RecordedEnv(views), starts, held, cfg.holdout_by)
     base = dqn or DQNConfig.for_task('aod')
     dqn_cfg = replace(
         base,
