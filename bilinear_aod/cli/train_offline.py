@@ -94,7 +94,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=1,
         help='model selection from every k-th start view of each seen scene (default 1)',
     )
-    p.add_argument('--seed', type=int, default=0)
+    p.add_argument(
+        '--seed',
+        type=int,
+        default=0,
+        help='seeds the network, the replay sampling and the held-out draw (default 0)',
+    )
     p.add_argument('--threads', type=int, default=None, help='torch CPU threads')
     add_compute_args(p)
     add_data_arg(p)
