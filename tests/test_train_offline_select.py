@@ -9,6 +9,7 @@ success, from above).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 import dataclasses
 import json
 from pathlib import Path
@@ -45,6 +46,17 @@ EPISODES = 240
 (measured: 126 of 126 each), which the equality test checks before it relies on it."""
 IMAGE = 32
 NET = QNetConfig(kind='bilinear', channels=(4, 8, 8, 8, 8))
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread() -> Iterator[None]:
+    """Forward passes on one thread: two threads on a shared 2-core machine take minutes."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope='module')
