@@ -116,3 +116,32 @@ def test_evaluate_refuses_a_non_aod_checkpoint(tmp_path, synth_root):
     )
     save_checkpoint(tmp_path / 'gw', agent, task='gridworld10')
     assert main(['evaluate', '--checkpoint', str(tmp_path / 'gw'), '--data', str(synth_root)]) == 2
+
+
+def test_a_checkpoint_gives_its_variant_and_image_size_and_refuses_others(
+    tmp_path, synth_root, capsys
+):
+    from bilinear_aod.agents import DQNAgent, DQNConfig
+    from bilinear_aod.agents.checkpoint import (
+        CheckpointMismatchError,
+        aod_policy_spec,
+        save_checkpoint,
+    )
+    from bilinear_aod.nets import QNetConfig
+
+    agent = DQNAgent(
+        DQNConfig(batch_size=4, buffer_size=8),
+        QNetConfig(channels=(2, 2, 2, 2, 2)),
+        (3, 32, 32),
+        4,
+    )
+    save_checkpoint(tmp_path / 'mop1', agent, task='aod-mop1')
+    spec = aod_policy_spec(tmp_path / 'mop1')
+    assert (spec.variant, spec.image_size) == ('mop1', 32)
+    with pytest.raises(CheckpointMismatchError, match='variant'):
+        aod_policy_spec(tmp_path / 'mop1', variant='map')
+    with pytest.raises(CheckpointMismatchError, match='image_size'):
+        aod_policy_spec(tmp_path / 'mop1', image_size=64)
+    args = ['evaluate', '--checkpoint', str(tmp_path / 'mop1'), '--data', str(synth_root)]
+    assert main([*args, '--image-size', '64']) == 2
+    assert 'image_size is 32, expected 64' in capsys.readouterr().err

@@ -32,6 +32,7 @@ import torch
 from bilinear_aod import __version__
 from bilinear_aod.agents.dqn import DQNAgent, DQNConfig, GreedyPolicy
 from bilinear_aod.agents.inference import Backend
+from bilinear_aod.catalog import AOD_TASKS
 from bilinear_aod.errors import BilinearAodError
 from bilinear_aod.nets import QNetConfig, build_qnet
 
@@ -47,7 +48,9 @@ __all__ = [
     'CheckpointNotFoundError',
     'CheckpointVersionError',
     'LoadedCheckpoint',
+    'AodPolicySpec',
     'RunConfig',
+    'aod_policy_spec',
     'checkpoint_path',
     'load_agent',
     'load_checkpoint',
@@ -125,6 +128,8 @@ class CheckpointVersionError(CheckpointError):
 
 _HINTS = {
     'task': 'use a checkpoint trained on this task',
+    'variant': 'ask for the variant it was trained on, or use a checkpoint of this variant',
+    'image_size': 'leave the image size out (the checkpoint has one) or use a matching checkpoint',
     'kind': 'use a checkpoint of this network kind, or ask for the kind it has',
     'obs_shape': (
         "the environment's image size or channel count differs from training (MOP2 adds box "
@@ -367,6 +372,46 @@ def read_run_config(run_or_file: str | os.PathLike[str]) -> RunConfig:
     if json_path.is_file():
         return _read_json_config(json_path)
     return _embedded_config(ckpt, _read_payload(ckpt))
+
+
+@dataclass(frozen=True)
+class AodPolicySpec:
+    """What an AOD environment must be for a checkpoint's policy to act in it."""
+
+    variant: str
+    """``map``, ``mop1`` or ``mop2``."""
+    image_size: int
+    """Observation side, pixels."""
+    config: RunConfig
+    """The run's config."""
+
+
+def aod_policy_spec(
+    run_or_file: str | os.PathLike[str],
+    variant: str | None = None,
+    image_size: int | None = None,
+) -> AodPolicySpec:
+    """The AOD variant and observation size a checkpoint's policy needs, read from its run
+    config and checked against what the caller asks for: build the env from it, then
+    :func:`load_policy` with the env's shapes.
+
+    :param run_or_file: a run folder or a checkpoint file.
+    :param variant: the variant the caller wants (``None``: the checkpoint's).
+    :param image_size: the observation side the caller wants (``None``: the checkpoint's).
+    :return: the spec.
+    :raises CheckpointMismatchError: for a Grid World checkpoint, or one of another variant or
+        observation size than asked.
+    :raises CheckpointError: if the config cannot be read.
+    """
+    cfg = read_run_config(run_or_file)
+    path = checkpoint_path(run_or_file)
+    if cfg.task not in AOD_TASKS:
+        raise CheckpointMismatchError(path, 'task', 'an AOD task', cfg.task)
+    found = cfg.task.split('-', 1)[1]
+    _check(path, 'variant', variant, found)
+    size = int(cfg.obs_shape[1])
+    _check(path, 'image_size', image_size, size)
+    return AodPolicySpec(found, size, cfg)
 
 
 def _check(path: Path, what: str, expected: object, found: object) -> None:

@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from bilinear_aod.catalog import AOD_TASKS, BASELINE_NAMES, BLIND_KINDS
+from bilinear_aod.catalog import BASELINE_NAMES, BLIND_KINDS
 from bilinear_aod.cli import CliError
 from bilinear_aod.cli._common import (
     add_compute_args,
@@ -77,24 +77,23 @@ def _run(args: argparse.Namespace) -> int:
     variant = args.variant
     image_size = args.image_size
     if args.checkpoint is not None:
-        from bilinear_aod.agents.checkpoint import load_policy, read_run_config
+        from bilinear_aod.agents.checkpoint import (
+            CheckpointMismatchError,
+            aod_policy_spec,
+            load_policy,
+        )
         from bilinear_aod.compute import resolve_compute
-        from bilinear_aod.experiments import task_variant
 
-        cfg = read_run_config(args.checkpoint)
-        if cfg.task not in AOD_TASKS:
-            raise CliError(
-                f'{args.checkpoint} was trained on {cfg.task!r}, not an AOD task; '
-                'evaluate Grid World runs with: bilinear-aod reproduce fig5'
-            )
-        ck_variant = task_variant(cfg.task)
-        if variant is not None and variant != ck_variant:
-            raise CliError(f'{args.checkpoint} is a {ck_variant} policy, not {variant}')
-        variant = ck_variant
-        size = cfg.obs_shape[1]
-        if image_size is not None and image_size != size:
-            raise CliError(f'{args.checkpoint} takes {size} px observations, not {image_size}')
-        image_size = size
+        try:
+            spec = aod_policy_spec(args.checkpoint, variant, image_size)
+        except CheckpointMismatchError as exc:
+            if exc.what == 'task':
+                raise CliError(
+                    f'{args.checkpoint} was trained on {exc.found!r}, not an AOD task; '
+                    'evaluate Grid World runs with: bilinear-aod reproduce fig5'
+                ) from None
+            raise CliError(str(exc)) from None
+        variant, image_size = spec.variant, spec.image_size
     variant = variant or 'map'
     image_size = image_size or 64
     env = make_aod_env(dataset, split=args.split, variant=variant, image_size=image_size)

@@ -371,12 +371,11 @@ def _in_process(
     if behaviour == 'checkpoint':
         import torch
 
-        from bilinear_aod.agents.checkpoint import load_policy, read_run_config
+        from bilinear_aod.agents.checkpoint import aod_policy_spec, load_policy
 
         torch.set_num_threads(1)
         assert ckpt is not None
-        size = int(read_run_config(ckpt).obs_shape[1])
-        env = _env(truth, ids, variant, size)
+        env = _env(truth, ids, variant, aod_policy_spec(ckpt, variant).image_size)
         greedy = load_policy(ckpt)
         return evaluate(env, QPolicy(greedy), seed=seed)
     env = _env(truth, ids, variant, 64)
