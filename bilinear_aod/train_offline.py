@@ -122,6 +122,8 @@ class OfflineConfig:
     trained on, at the cost of their transitions)."""
     holdout_seed: int = 0
     """Seeds the draw of the held-out episodes or scenes."""
+    namespace: str | None = None
+    """Graph namespace the bags were recorded in (``None``: the one each bag holds)."""
 
     def __post_init__(self) -> None:
         for name in ('updates', 'target_sync_updates', 'log_every', 'image_size'):
@@ -556,7 +558,7 @@ def train_offline(
     n_box = tcfg.n_targets if variant == 'mop2' else 0
     obs_shape = observation_shape(cfg.image_size, n_box)
     obs_fn = bag_observation_fn(variant, cfg.image_size, n_box)
-    keys = _trainable_episodes(bags, cfg.policies)
+    keys = _trainable_episodes(bags, cfg.policies, cfg.namespace)
     if not keys:
         raise OfflineDataError(
             f'no trainable episode in {", ".join(str(b) for b in bags)}; record some with '
@@ -572,7 +574,7 @@ def train_offline(
     plans: dict[tuple[str, tuple[int, ...], int], EpisodePlan] = {}
     by_policy: dict[str, int] = {}
     for bag in bags:
-        for ep in iter_episodes(bag):
+        for ep in iter_episodes(bag, namespace=cfg.namespace):
             if not ep.trainable:
                 continue
             if views is not None:
@@ -694,11 +696,11 @@ def train_offline(
 
 
 def _trainable_episodes(
-    bags: Sequence[str | Path], policies: tuple[str, ...] | None
+    bags: Sequence[str | Path], policies: tuple[str, ...] | None, namespace: str | None
 ) -> list[EpisodeKey]:
     return [
         EpisodeKey(str(bag), ep.episode_id, ep.scene_id, ep.policy)
         for bag in bags
-        for ep in iter_episodes(bag, images=False)
+        for ep in iter_episodes(bag, images=False, namespace=namespace)
         if ep.trainable and (policies is None or ep.policy in policies)
     ]

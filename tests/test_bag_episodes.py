@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+import random
 
 import numpy as np
 import pytest
@@ -214,3 +216,48 @@ def test_image_array_handles_padding_bgr_and_mono() -> None:
         image_array(_image('16UC1', mono, 3, 1, 6))
     with pytest.raises(ValueError, match='too short'):
         image_array(_image('rgb8', mono, 3, 2, 9))
+
+
+@pytest.mark.parametrize('namespace', ['/robot1', '/lab/robot2', '/'])
+def test_episodes_are_read_under_the_namespace_the_bag_was_recorded_in(tmp_path, namespace):
+    from bilinear_aod.episodes import bag_namespace, iter_transitions
+    from bilinear_aod.episodes.reader import BagReader
+
+    truth = write_synthetic_bag(
+        tmp_path / 'bag', ['success', 'failure', 'success'], namespace=namespace
+    )
+    with BagReader(tmp_path / 'bag') as bag:
+        assert bag_namespace(bag) == namespace
+    got = list(iter_episodes(tmp_path / 'bag'))
+    assert [e.episode_id for e in got] == [t.episode_id for t in truth]
+    assert [e.view_indices for e in got] == [t.view_indices for t in truth]
+    assert len(list(iter_transitions(tmp_path / 'bag'))) == sum(len(t.actions) for t in truth)
+    # the old default, named explicitly, finds nothing there
+    assert list(iter_episodes(tmp_path / 'bag', namespace='/aod')) == []
+
+
+def test_a_bag_of_two_namespaces_must_be_told_which(tmp_path):
+    from bilinear_aod.episodes import AmbiguousNamespaceError
+    from bilinear_aod.episodes.synthetic import synthetic_episode
+    from bilinear_aod.episodes.writer import BagWriter
+
+    rng = random.Random(0)
+    with BagWriter(tmp_path / 'bag') as bag:
+        for number, ns in enumerate(('/robot1', '/robot2')):
+            ep = synthetic_episode(number, 10**18 + number * 10**9, rng=rng, namespace=ns)
+            for topic, msg, t in ep.messages:
+                bag.write(topic, msg, t)
+    with pytest.raises(AmbiguousNamespaceError, match='/robot1, /robot2'):
+        list(iter_episodes(tmp_path / 'bag'))
+    assert [e.episode_id for e in iter_episodes(tmp_path / 'bag', namespace='/robot2')] == ['ep1']
+
+
+def test_bag_info_reads_a_bag_of_another_namespace(tmp_path, capsys):
+    from bilinear_aod.cli import main
+
+    write_synthetic_bag(tmp_path / 'bag', ['success', 'failure'], namespace='/robot1')
+    assert main(['bag', 'info', str(tmp_path / 'bag'), '--json']) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info['episodes']['total'] == 2 and info['episodes']['success'] == 1
+    assert main(['bag', 'info', str(tmp_path / 'bag'), '--namespace', '/aod', '--json']) == 0
+    assert json.loads(capsys.readouterr().out)['episodes']['total'] == 0

@@ -41,6 +41,11 @@ def register(subparsers: Any) -> None:
         'schema says (skipped, with a warning).',
     )
     info.add_argument('bag', type=Path, metavar='BAG', help='bag folder or .mcap file')
+    info.add_argument(
+        '--namespace',
+        default=None,
+        help='the graph namespace of the episodes to read (default: the one the bag holds)',
+    )
     info.add_argument('--json', action='store_true', help='print one JSON object')
     info.set_defaults(func=run_info)
     check = verbs.add_parser(
@@ -73,15 +78,16 @@ def _iso(ns: int | None) -> str | None:
     return f'{stamp:%Y-%m-%dT%H:%M:%S}.{ns % 1_000_000_000:09d}Z'
 
 
-def bag_info(path: Path) -> dict[str, Any]:
+def bag_info(path: Path, namespace: str | None = None) -> dict[str, Any]:
     """Everything ``bag info`` prints, as a JSON-ready dict.
 
     :param path: a bag folder or ``.mcap``.
+    :param namespace: the graph namespace of the episodes (``None``: the bag's own).
     :return: the info.
     """
     with BagReader(path, on_damage='ignore') as reader:
         topics = reader.topics
-        episodes = list(iter_episodes(reader, events_only=True))
+        episodes = list(iter_episodes(reader, events_only=True, namespace=namespace))
         stats = episode_stats(episodes)
         by_session: dict[str, list[Any]] = {}
         for ep in episodes:  # episode ids are <policy session>-<n>
@@ -129,7 +135,7 @@ def run_info(args: argparse.Namespace) -> int:
     :param args: parsed arguments.
     :return: 0.
     """
-    info = bag_info(args.bag)
+    info = bag_info(args.bag, args.namespace)
     if args.json:
         print(json.dumps(info, indent=2))
         return 0

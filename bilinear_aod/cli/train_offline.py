@@ -52,6 +52,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--image-size', type=int, default=None, help='observation side (budget)')
     p.add_argument('--behaviour', nargs='+', default=None, help='only these behaviour policies')
     p.add_argument(
+        '--namespace',
+        default=None,
+        help='graph namespace the bags were recorded in (default: the one each bag holds)',
+    )
+    p.add_argument(
         '--gamma', type=float, default=None, help='discount factor (default: the paper, 0.99)'
     )
     p.add_argument(
@@ -161,6 +166,7 @@ def _run(args: argparse.Namespace) -> int:
         log_every=args.select_every or 100,
         image_size=image_size,
         policies=tuple(args.behaviour) if args.behaviour else None,
+        namespace=args.namespace,
         progress=not args.json,
         keep_best=copies or None,
         holdout=args.holdout if args.select_from_bags else 0.0,

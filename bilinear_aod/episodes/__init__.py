@@ -12,6 +12,7 @@
 
 from bilinear_aod.episodes.check import check_bag
 from bilinear_aod.episodes.errors import (
+    AmbiguousNamespaceError,
     BagDamageWarning,
     BagDecodeWarning,
     BagError,
@@ -33,6 +34,7 @@ from bilinear_aod.episodes.transitions import (
     Outcome,
     PolicyStats,
     Transition,
+    bag_namespace,
     default_observation,
     episode_stats,
     episode_transitions,
@@ -44,6 +46,7 @@ from bilinear_aod.episodes.writer import BagWriter
 __all__ = [
     'BagDamageWarning',
     'BagDecodeWarning',
+    'AmbiguousNamespaceError',
     'BagError',
     'BagExistsError',
     'BagMessage',
@@ -70,6 +73,7 @@ __all__ = [
     'default_observation',
     'episode_stats',
     'episode_transitions',
+    'bag_namespace',
     'iter_episodes',
     'iter_transitions',
     'read_metadata',

@@ -11,6 +11,7 @@ from pathlib import Path
 from bilinear_aod.errors import BilinearAodError
 
 __all__ = [
+    'AmbiguousNamespaceError',
     'BagDamageWarning',
     'BagDecodeWarning',
     'BagError',
@@ -93,6 +94,17 @@ class CorruptBagError(BagError):
         super().__init__(
             f'{self.path} is damaged{at}: {problem}; run `bilinear-aod bag check {self.path}` '
             'to see what is recoverable and `--salvage OUT` to copy it into a new bag'
+        )
+
+
+class AmbiguousNamespaceError(BagError):
+    """A bag holds the episodes of graphs under several namespaces, and none was named."""
+
+    def __init__(self, path: str | Path, namespaces: list[str]) -> None:
+        self.namespaces = namespaces
+        super().__init__(
+            f'{path}: episodes were recorded under several namespaces ({", ".join(namespaces)}); '
+            'name the one to read (namespace=, or --namespace on the command line)'
         )
 
 

@@ -66,6 +66,7 @@ def synthetic_episode(
     scene_id: str = '000001',
     target_ids: Sequence[int] = (5,),
     dt_ns: int = 1_000_000,
+    namespace: str = NAMESPACE,
 ) -> SyntheticEpisode:
     """One episode of the protocol.
 
@@ -80,8 +81,10 @@ def synthetic_episode(
     :param scene_id: scene.
     :param target_ids: targets.
     :param dt_ns: log time between consecutive messages.
+    :param namespace: the graph namespace of its topics.
     :return: the episode's truth and messages.
     """
+    ns = namespace.rstrip('/')
     ep = SyntheticEpisode(f'ep{number}', number, scene_id, tuple(target_ids), policy, outcome)
     t = t0_ns
     targets = list(target_ids)
@@ -107,11 +110,9 @@ def synthetic_episode(
     def serve(step: int, view: int, final_hit: bool) -> None:
         stamp = t
         row, col = GRID.cell(view)
+        emit(f'{ns}/image', messages.image(fake_image(view, step, number, image_size), stamp))
         emit(
-            f'{NAMESPACE}/image', messages.image(fake_image(view, step, number, image_size), stamp)
-        )
-        emit(
-            f'{NAMESPACE}/viewpoint',
+            f'{ns}/viewpoint',
             messages.viewpoint(
                 stamp,
                 episode_id=ep.episode_id,
@@ -125,7 +126,7 @@ def synthetic_episode(
         )
         score = 0.95 if final_hit else 0.3
         emit(
-            f'{NAMESPACE}/detection',
+            f'{ns}/detection',
             messages.detection(
                 stamp,
                 episode_id=ep.episode_id,
@@ -142,14 +143,14 @@ def synthetic_episode(
 
     view = rng.randrange(GRID.n_views)
     ep.view_indices.append(view)
-    emit(f'{NAMESPACE}/episode', event(messages.START, 0, view))
+    emit(f'{ns}/episode', event(messages.START, 0, view))
     n = steps if outcome in ('success', 'failure') else steps // 2
     serve(0, view, outcome == 'success' and n == 0)
     for k in range(1, n + 1):
         direction = rng.randrange(4)
         nxt = GRID.move(view, DIRECTIONS[direction])
         emit(
-            f'{NAMESPACE}/next_view',
+            f'{ns}/next_view',
             messages.next_view(
                 t,
                 episode_id=ep.episode_id,
@@ -168,7 +169,7 @@ def synthetic_episode(
         serve(k, nxt, hit)
         reward = (1.0 if hit else -1.0) if last else 0.0
         emit(
-            f'{NAMESPACE}/episode',
+            f'{ns}/episode',
             event(
                 messages.STEP,
                 k,
@@ -184,12 +185,12 @@ def synthetic_episode(
         view = nxt
     if outcome in ('success', 'failure'):
         emit(
-            f'{NAMESPACE}/episode',
+            f'{ns}/episode',
             event(messages.END, n, view, success=outcome == 'success', path_length=n),
         )
     else:
         kind = messages.ERROR if outcome == 'error' else messages.ABORTED
-        emit(f'{NAMESPACE}/episode', event(kind, n, view, message=f'synthetic {outcome}'))
+        emit(f'{ns}/episode', event(kind, n, view, message=f'synthetic {outcome}'))
     return ep
 
 
@@ -204,6 +205,7 @@ def write_synthetic_bag(
     image_size: tuple[int, int] = (48, 64),
     policies: Sequence[str] = ('random',),
     t0_ns: int = 1_700_000_000_000_000_000,
+    namespace: str = NAMESPACE,
     **writer_options: Any,
 ) -> list[SyntheticEpisode]:
     """Write a bag of synthetic episodes.
@@ -219,6 +221,7 @@ def write_synthetic_bag(
     :param image_size: (H, W) of the fake images.
     :param policies: behaviour policy names, used in turn.
     :param t0_ns: log time of the first START.
+    :param namespace: the graph namespace of the topics.
     :param writer_options: passed to :class:`BagWriter`.
     :return: the episodes written, in start order.
     """
@@ -240,6 +243,7 @@ def write_synthetic_bag(
                 image_size=image_size,
                 policy=policies[i % len(policies)],
                 dt_ns=dt,
+                namespace=namespace,
             )
         )
     records = [

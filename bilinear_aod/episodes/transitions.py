@@ -30,15 +30,25 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from bilinear_aod.episodes.errors import AmbiguousNamespaceError
 from bilinear_aod.episodes.reader import BagMessage, BagReader
 from bilinear_aod.evaluate import Rates, rates
 from bilinear_aod.interfaces import NAMESPACE
-from bilinear_aod.interfaces.messages import ABORTED, END, ERROR, START, STEP, image_array
+from bilinear_aod.interfaces.messages import (
+    ABORTED,
+    END,
+    EPISODE_EVENT,
+    ERROR,
+    START,
+    STEP,
+    image_array,
+)
 
 __all__ = [
     'DEFAULT_REORDER_WINDOW_NS',
     'Episode',
     'EpisodeAssembler',
+    'bag_namespace',
     'EpisodeView',
     'Outcome',
     'PolicyStats',
@@ -549,12 +559,31 @@ def episode_transitions(
     return out
 
 
+def bag_namespace(bag: BagReader) -> str:
+    """The namespace a bag's episodes were recorded under, from its ``<ns>/episode`` topic.
+
+    :param bag: an open bag.
+    :return: the namespace (``/aod`` by default, ``/`` for the root); :data:`NAMESPACE` when
+        the bag has no episode topic.
+    :raises AmbiguousNamespaceError: when it holds episode topics of several namespaces.
+    """
+    suffix = '/episode'
+    found = sorted(
+        name[: -len(suffix)] or '/'
+        for name, info in bag.topics.items()
+        if name.endswith(suffix) and info.typename == EPISODE_EVENT
+    )
+    if len(found) > 1:
+        raise AmbiguousNamespaceError(bag.path, found)
+    return found[0] if found else NAMESPACE
+
+
 def iter_episodes(
     bag: str | Path | BagReader,
     *,
     images: bool = True,
     events_only: bool = False,
-    namespace: str = NAMESPACE,
+    namespace: str | None = None,
     reorder_window_ns: int = DEFAULT_REORDER_WINDOW_NS,
 ) -> Iterator[Episode]:
     """Episodes of a bag, each yielded as soon as it is complete (memory: the open ones).
@@ -562,18 +591,20 @@ def iter_episodes(
     :param bag: a bag path or an open :class:`BagReader`.
     :param images: decode and keep the images.
     :param events_only: read only ``/aod/episode`` (outcomes, paths lengths, actions).
-    :param namespace: the graph namespace the bag was recorded in.
+    :param namespace: the graph namespace the bag was recorded in (``None``: the one its
+        episode topic names, :func:`bag_namespace`).
     :param reorder_window_ns: see :class:`EpisodeAssembler`.
     :return: an iterator of :class:`Episode`, in completion order.
+    :raises AmbiguousNamespaceError: with ``namespace=None``, for a bag of several namespaces.
     """
-    assembler = EpisodeAssembler(
-        namespace=namespace,
-        images=images,
-        events_only=events_only,
-        reorder_window_ns=reorder_window_ns,
-    )
     reader = bag if isinstance(bag, BagReader) else BagReader(bag)
     try:
+        assembler = EpisodeAssembler(
+            namespace=bag_namespace(reader) if namespace is None else namespace,
+            images=images,
+            events_only=events_only,
+            reorder_window_ns=reorder_window_ns,
+        )
         present = set(reader.topics)
         topics = [t for t in assembler.topics if t in present]
         for message in reader.messages(topics):
@@ -590,7 +621,7 @@ def iter_transitions(
     *,
     failure_terminates: bool = True,
     policies: Iterable[str] | None = None,
-    namespace: str = NAMESPACE,
+    namespace: str | None = None,
 ) -> Iterator[Transition]:
     """Transitions of every trainable episode of a bag, streamed episode by episode.
 
@@ -598,7 +629,7 @@ def iter_transitions(
     :param observation_fn: ``(image, detection, episode) -> state``.
     :param failure_terminates: see :func:`episode_transitions`.
     :param policies: only episodes of these behaviour policies; ``None`` for all.
-    :param namespace: the graph namespace the bag was recorded in.
+    :param namespace: the graph namespace the bag was recorded in (``None``: read from the bag).
     :return: an iterator of :class:`Transition`.
     """
     keep = set(policies) if policies is not None else None
