@@ -24,6 +24,10 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     'graph': ('bench.graph_rtt', 'graph step round trip vs a raw Cyclone DDS ping-pong'),
     'recorder': ('bench.recorder', 'BagWriter throughput vs the plain mcap writer'),
     'scaling': ('bench.scaling', 'vector env steps/s (1, 2, 4 envs); evaluation vs scenes'),
+    'replay_eval': (
+        'bench.replay_eval',
+        'replay evaluation episodes/s through the four nodes vs in-process',
+    ),
 }
 """Name -> (module, what it measures), in running order."""
 

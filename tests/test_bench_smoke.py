@@ -17,6 +17,7 @@ NEEDS = {
     'graph': [],
     'recorder': [],
     'scaling': ['onnxruntime'],
+    'replay_eval': [],
 }
 
 

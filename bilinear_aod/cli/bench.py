@@ -18,7 +18,15 @@ from bilinear_aod.cli._common import add_json_arg, emit_json
 
 __all__ = ['BENCH_NAMES', 'load_suite', 'register']
 
-BENCH_NAMES: tuple[str, ...] = ('decision', 'training', 'replay', 'graph', 'recorder', 'scaling')
+BENCH_NAMES: tuple[str, ...] = (
+    'decision',
+    'training',
+    'replay',
+    'graph',
+    'recorder',
+    'scaling',
+    'replay_eval',
+)
 """The benchmarks, in running order (``bench.suite.BENCHMARKS`` has the same keys)."""
 
 _REPO = Path(__file__).resolve().parents[2]

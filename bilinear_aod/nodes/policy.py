@@ -263,6 +263,8 @@ class PolicyNode(NodeLogic):
         """Random id of this process's session: the prefix of its episode ids."""
         self.results: list[EpisodeResult] = []
         self._unconfirmed = 0  # finished episodes at the end of results the recorder may lack
+        self._running_since: float | None = None
+        self._done_at: float | None = None
         """Finished episodes, in order."""
         self.request_latency_s: list[float] = []
         """Per served view: request published -> image, viewpoint and detection all here."""
@@ -385,6 +387,7 @@ class PolicyNode(NodeLogic):
             self._state = 'running'
             if first:
                 self._close_dead_session()
+                self._running_since = now
             self._start_next()
             return
         run = self._run
@@ -804,6 +807,7 @@ class PolicyNode(NodeLogic):
             'rejected': dict(sorted(self.checks.rejected.items())),
             'recorder_pauses': self.pauses,
             'paused_s': self.paused_s,
+            'running_s': self._running_s(),
             'counted': len(counted),
             'outcomes': outcomes,
             'sr': figures.sr,
@@ -817,10 +821,18 @@ class PolicyNode(NodeLogic):
             'results': [asdict(r) for r in self.results],
         }
 
+    def _running_s(self) -> float | None:
+        """Seconds from the first episode's start to the schedule's end (or now)."""
+        if self._running_since is None:
+            return None
+        end = self._done_at if self._done_at is not None else self.ports.monotonic()
+        return end - self._running_since
+
     def _finish_schedule(self) -> None:
         if self._state == 'done':
             return
         self._state = 'done'
+        self._done_at = self.ports.monotonic()
         s = self.summary()
         sr = 'n/a' if s['sr'] is None else f'{s["sr"]:.1%}'
         apl = 'n/a' if s['apl'] is None else f'{s["apl"]:.2f}'

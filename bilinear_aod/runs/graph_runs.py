@@ -331,7 +331,8 @@ def replay(
         'seconds': run.seconds,
         'graph': [{**s.to_dict(), 'split': split, 'where': 'graph (bag)'} for s in stats.values()],
         'policy_summary': {
-            k: run.policy_summary[k] for k in ('policy', 'episodes', 'sr', 'apl', 'latency_s')
+            k: run.policy_summary[k]
+            for k in ('policy', 'episodes', 'sr', 'apl', 'running_s', 'latency_s')
         },
     }
     if compare and not epsilon:

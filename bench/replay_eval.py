@@ -1,0 +1,99 @@
+"""Replay evaluation throughput: a policy through the four node processes vs in-process.
+
+Both evaluate the shipped bilinear MAP checkpoint greedily from every start view of the same
+cached synthetic scenes, read from the same scene bag. Ours is ``bilinear-aod replay``
+(viewpoint server, detector stub, policy and recorder as separate processes over Cyclone DDS,
+the episodes recorded); its time is the policy's own ``running_s``, from its first episode's
+start to its schedule's end (process start-up and discovery left out). The peer is
+:func:`bilinear_aod.evaluate.evaluate` in one process on the scene bag's scenes. Both give the
+same episodes (the replay compares them one by one when asked; here it is timed alone).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import tempfile
+import time
+
+import numpy as np
+
+from bench._data import synth_dataset
+from bench._harness import Row, Scale, pick
+
+NAME = 'replay_eval'
+COMMAND = 'bilinear-aod bench --only replay_eval'
+
+
+def _in_process_s(scene_bag: Path, ckpt: Path) -> tuple[float, int]:
+    import torch
+
+    from bilinear_aod.agents.checkpoint import aod_policy_spec, load_policy
+    from bilinear_aod.envs.aod import AODEnv
+    from bilinear_aod.envs.baselines import QPolicy
+    from bilinear_aod.episodes.scene_bag import SceneBagDataset
+    from bilinear_aod.evaluate import evaluate
+    from bilinear_aod.task import TaskConfig
+
+    torch.set_num_threads(1)
+    truth = SceneBagDataset(scene_bag)
+    spec = aod_policy_spec(ckpt)
+    ids = truth.scene_ids
+    env = AODEnv(
+        [truth.scene(s) for s in ids],
+        {s: truth.targets(s) for s in ids},
+        TaskConfig(variant=spec.variant),
+        image_size=spec.image_size,
+    )
+    policy = QPolicy(load_policy(ckpt))
+    t0 = time.perf_counter()
+    result = evaluate(env, policy, seed=0)
+    return time.perf_counter() - t0, result.n
+
+
+def run(scale: Scale, cache: Path) -> list[Row]:
+    """Measure episodes/s through the graph and in-process, on the same scenes.
+
+    :param scale: ``tiny``, ``quick`` or ``full``.
+    :param cache: dataset cache folder.
+    :return: the rows.
+    """
+    from bilinear_aod.episodes.scene_bag import write_scene_bag
+    from bilinear_aod.nodes.policy import SHIPPED_CHECKPOINT
+    from bilinear_aod.runs.graph_runs import replay
+    from bilinear_aod.scenes.dataset import load_dataset
+    from bilinear_aod.scenes.source import BopSceneSource
+
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    n_scenes = pick(scale, 1, 2, 5)
+    dataset = load_dataset(synth_dataset(cache, n_scenes))
+    scene_bag = cache / f'scene-bag-{n_scenes}'
+    if not (scene_bag / 'metadata.yaml').is_file():
+        write_scene_bag(BopSceneSource(dataset), scene_bag, dataset=dataset)
+    reps = pick(scale, 1, 2, 3)
+    graph_rate, local_rate, episodes = [], [], 0
+    for _ in range(reps):
+        with tempfile.TemporaryDirectory() as work:
+            report = replay(
+                scene_bag, compare=False, quiet=True, out=Path(work) / 'bag', bags=Path(work)
+            )
+        summary = report['policy_summary']
+        episodes = int(summary['episodes'])
+        graph_rate.append(episodes / float(summary['running_s']))
+        seconds, n = _in_process_s(scene_bag, SHIPPED_CHECKPOINT)
+        local_rate.append(n / seconds)
+    return [
+        Row(
+            NAME,
+            'replay evaluation throughput, shipped bilinear MAP policy, every start view',
+            float(np.median(graph_rate)),
+            'in-process evaluate, same scenes',
+            float(np.median(local_rate)),
+            'episodes/s',
+            higher_is_better=True,
+            command=COMMAND,
+            goal=0.5,
+            note=f'{episodes} episodes on {n_scenes} scenes of 64 px, {reps} runs each; the '
+            'graph records every message',
+        )
+    ]
