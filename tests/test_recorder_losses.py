@@ -17,7 +17,8 @@ from bilinear_aod.episodes import BagDamageWarning, BagReader, check_bag
 from bilinear_aod.interfaces import messages as m
 from bilinear_aod.interfaces.codec import encode
 from bilinear_aod.nodes import RecordingPorts
-from bilinear_aod.nodes.recorder import EpisodeRecorder, RateLimitedLog, RecorderParams
+from bilinear_aod.nodes.guard import RateLimitedLog
+from bilinear_aod.nodes.recorder import EpisodeRecorder, RecorderParams
 
 
 class GatedRecorder(EpisodeRecorder):
@@ -84,7 +85,7 @@ def test_a_queue_overflow_is_logged_once_per_second_with_the_count(tmp_path: Pat
     ports.time_s += 1.5
     on_image(image_payload(99))
     lines = [t for t in ports.logged('warning') if 'queue_overflow' in t]
-    assert len(lines) == 2 and '(10 in all since the last report)' in lines[1]
+    assert len(lines) == 2 and '(and 9 more of this kind held back' in lines[1]
     rec.release.set()
     rec.close()
     assert rec.status.losses[('queue_overflow', '/aod/image')] == 11
@@ -140,12 +141,14 @@ def test_transport_losses_are_counted_under_the_bag_topic(tmp_path: Path, capsys
 def test_rate_limited_log_keeps_keys_apart() -> None:
     ports = RecordingPorts()
     log = RateLimitedLog(ports.log, ports.monotonic, period_s=1.0)
-    assert log.warning('a', 1, 'a happened')
-    assert log.warning('b', 1, 'b happened')
-    assert not log.warning('a', 4, 'a happened')
+    assert log.warning('a', 'a happened')
+    assert log.warning('b', 'b happened')
+    assert not log.warning('a', 'a happened', count=4)  # held back with its count
     ports.time_s = 1.0
-    assert log.warning('a', 1, 'a happened')
-    assert ports.logged('warning')[-1] == 'a happened (5 in all since the last report)'
+    assert log.warning('a', 'a happened')
+    assert ports.logged('warning')[-1] == (
+        'a happened (and 4 more of this kind held back since the last line)'
+    )
 
 
 def test_impossible_queue_settings_are_refused() -> None:

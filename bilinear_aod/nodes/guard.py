@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
+import threading
 from typing import Any, Protocol
 
 from bilinear_aod.interfaces import topic as topic_spec
@@ -90,7 +91,8 @@ class InputLimits:
 
 
 class RateLimitedLog:
-    """Logs each kind of trouble at most once per period, with the count held back.
+    """Logs each kind of trouble at most once per period, with the count held back since the
+    last line of that kind (thread-safe: the recorder logs from its writer thread too).
 
     :param log: where the lines go.
     :param monotonic: the clock, seconds.
@@ -103,36 +105,40 @@ class RateLimitedLog:
         self.period_s = period_s
         self._last: dict[str, float] = {}
         self._held: Counter[str] = Counter()
+        self._lock = threading.Lock()
 
-    def warning(self, kind: str, text: str) -> bool:
+    def warning(self, kind: str, text: str, count: int = 1) -> bool:
         """Log ``text`` as a warning unless a line of ``kind`` went out within the period.
 
         :param kind: what sort of trouble (one rate limit each).
         :param text: the line.
+        :param count: events it stands for (held back with it when it is not logged).
         :return: whether it was logged now.
         """
-        return self._emit(kind, text, self._log.warning)
+        return self._emit(kind, text, count, self._log.warning)
 
-    def error(self, kind: str, text: str) -> bool:
+    def error(self, kind: str, text: str, count: int = 1) -> bool:
         """Log ``text`` as an error unless a line of ``kind`` went out within the period.
 
         :param kind: what sort of trouble (one rate limit each).
         :param text: the line.
+        :param count: events it stands for.
         :return: whether it was logged now.
         """
-        return self._emit(kind, text, self._log.error)
+        return self._emit(kind, text, count, self._log.error)
 
-    def _emit(self, kind: str, text: str, emit: Callable[[str], Any]) -> bool:
-        now = self._clock()
-        last = self._last.get(kind)
-        if last is not None and now - last < self.period_s:
-            self._held[kind] += 1
-            return False
-        held = self._held.pop(kind, 0)
+    def _emit(self, kind: str, text: str, count: int, emit: Callable[[str], Any]) -> bool:
+        with self._lock:
+            now = self._clock()
+            last = self._last.get(kind)
+            if last is not None and now - last < self.period_s:
+                self._held[kind] += count
+                return False
+            held = self._held.pop(kind, 0)
+            self._last[kind] = now
         more = f' (and {held} more of this kind held back since the last line)' if held else ''
         first = '' if last is not None else ' (more of this kind: at most one line a second)'
         emit(f'{text}{more}{first}')
-        self._last[kind] = now
         return True
 
     def flush(self, *, everything: bool = False) -> None:
@@ -140,12 +146,18 @@ class RateLimitedLog:
 
         :param everything: log every count held back, however recent (on shutdown).
         """
-        now = self._clock()
-        for kind, held in list(self._held.items()):
-            if everything or now - self._last.get(kind, now) >= self.period_s:
-                self._log.warning(f'{held} more rejected: {kind}')
+        with self._lock:
+            now = self._clock()
+            due = [
+                (kind, held)
+                for kind, held in self._held.items()
+                if everything or now - self._last.get(kind, now) >= self.period_s
+            ]
+            for kind, _ in due:
                 self._last[kind] = now
                 del self._held[kind]
+        for kind, held in due:
+            self._log.warning(f'{held} more rejected: {kind}')
 
 
 class InputGuard:

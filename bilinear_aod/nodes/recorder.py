@@ -45,8 +45,9 @@ from bilinear_aod.interfaces import topic as graph_topic
 from bilinear_aod.interfaces.codec import decode
 from bilinear_aod.interfaces.errors import WireError
 from bilinear_aod.nodes.base import NodeLogic, Ports
+from bilinear_aod.nodes.guard import RateLimitedLog
 
-__all__ = ['EpisodeRecorder', 'RateLimitedLog', 'RecorderParams', 'default_bag_path']
+__all__ = ['EpisodeRecorder', 'RecorderParams', 'default_bag_path']
 
 _TERMINAL = (messages.END, messages.ERROR, messages.ABORTED)
 
@@ -125,44 +126,6 @@ class _Item(NamedTuple):
 
 
 _STOP = object()
-
-
-class RateLimitedLog:
-    """Logs a warning at most once per ``period_s`` per key, with the count since the last line.
-
-    :param log: where to log.
-    :param monotonic: the clock, seconds.
-    :param period_s: seconds between two lines of one key.
-    """
-
-    def __init__(self, log: Any, monotonic: Callable[[], float], period_s: float = 1.0) -> None:
-        self._log = log
-        self._monotonic = monotonic
-        self._period = period_s
-        self._last: dict[str, float] = {}
-        self._held: Counter[str] = Counter()
-        self._lock = threading.Lock()
-
-    def warning(self, key: str, count: int, text: str) -> bool:
-        """Count ``count`` events of ``key``; log ``text`` if the key's period has passed.
-
-        :param key: what is counted (e.g. ``queue_overflow /aod/image``).
-        :param count: events now.
-        :param text: the line; ``(N in all since the last report)`` is added when more than
-            ``count`` events were held back.
-        :return: whether it logged.
-        """
-        with self._lock:
-            now = self._monotonic()
-            self._held[key] += count
-            last = self._last.get(key)
-            if last is not None and now - last < self._period:
-                return False
-            held = self._held.pop(key)
-            self._last[key] = now
-        extra = f' ({held} in all since the last report)' if held > count else ''
-        self._log.warning(text + extra)
-        return True
 
 
 class EpisodeRecorder(NodeLogic):
@@ -364,9 +327,9 @@ class EpisodeRecorder(NodeLogic):
     def _loss_warning(self, kind: str, topic: str, count: int, why: str) -> None:
         self._warn.warning(
             f'{kind} {topic}',
-            count,
             f'did not record {count} message(s) on {topic} ({kind}: {LOSS_KINDS[kind]}); '
             f'{why}; counted in the bag',
+            count=count,
         )
 
     def _write_status(self, final: bool = False) -> None:
