@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 import os
 from pathlib import Path
+import random
+from typing import Any
 
 import pytest
 
@@ -47,3 +50,20 @@ def tless_scene(
     folder = tmp_path_factory.mktemp('tless') / '000001'
     truth = build_scene(folder)
     return folder, truth
+
+
+def private_domain() -> int:
+    """A random DDS domain in 1..200, so that concurrent test runs do not see each other's
+    graphs (``ROS_DOMAIN_ID`` when set)."""
+    env = os.environ.get('ROS_DOMAIN_ID', '').strip()
+    return int(env) if env else random.SystemRandom().randint(1, 200)
+
+
+@pytest.fixture
+def launcher(tmp_path: Path) -> Iterator[Any]:
+    """A :class:`~bilinear_aod.graph.launch.GraphLauncher` on a private domain, logs in
+    ``tmp_path / 'logs'``; every node it started is stopped at the end."""
+    from bilinear_aod.graph.launch import GraphLauncher
+
+    with GraphLauncher(private_domain(), tmp_path / 'logs') as g:
+        yield g

@@ -8,10 +8,8 @@ served by our viewpoint server.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 import os
 from pathlib import Path
-import random
 import time
 from typing import Any
 import zlib
@@ -34,13 +32,6 @@ pytestmark = [
         reason=f'{FASTDDS.relative_to(REPO)} is not built: run bash .ci/interop_setup.sh',
     ),
 ]
-
-
-@pytest.fixture
-def launcher(tmp_path: Path) -> Iterator[GraphLauncher]:
-    domain = random.SystemRandom().randint(1, 200)
-    with GraphLauncher(domain, tmp_path / 'logs') as g:
-        yield g
 
 
 def _by_topic(records: list[dict[str, Any]], topic: str) -> list[dict[str, Any]]:

@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 import json
 import os
 from pathlib import Path
-import random
 import re
 import threading
 import time
 from typing import Any
 
+from conftest import private_domain
 import pytest
 from rosbags.rosbag2 import Reader as RosbagsReader
 
@@ -24,18 +23,6 @@ from bilinear_aod.graph.launch import GraphLauncher
 from bilinear_aod.graph.runner import NodeRun, node_class, node_params
 from bilinear_aod.interfaces import messages as m
 from bilinear_aod.nodes import ViewpointServerParams
-
-
-def private_domain() -> int:
-    """A random DDS domain in 1..200 (or ROS_DOMAIN_ID when set)."""
-    env = os.environ.get('ROS_DOMAIN_ID', '').strip()
-    return int(env) if env else random.SystemRandom().randint(1, 200)
-
-
-@pytest.fixture
-def launcher(tmp_path: Path) -> Iterator[GraphLauncher]:
-    with GraphLauncher(private_domain(), tmp_path / 'logs') as g:
-        yield g
 
 
 def _servers(g: GraphLauncher, data: Path, bag: Path) -> None:

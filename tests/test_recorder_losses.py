@@ -159,7 +159,7 @@ def test_impossible_queue_settings_are_refused() -> None:
 
 
 def test_over_dds_a_burst_and_a_poisoned_event_are_recorded_or_counted(tmp_path: Path) -> None:
-    from test_graph_runner import private_domain
+    from conftest import private_domain
 
     from bilinear_aod.graph import dds
     from bilinear_aod.graph.runner import NodeRun, node_class, node_params

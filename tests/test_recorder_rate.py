@@ -9,11 +9,10 @@ rate reached is printed.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
-import random
 import time
 
+from conftest import private_domain
 import numpy as np
 import pytest
 
@@ -28,11 +27,6 @@ SECONDS = 3
 _IMAGE = 'sensor_msgs/msg/Image'
 
 
-def _domain() -> int:
-    env = os.environ.get('ROS_DOMAIN_ID', '').strip()
-    return int(env) if env else random.SystemRandom().randint(1, 200)
-
-
 @pytest.mark.slow
 def test_the_recorder_keeps_every_image_at_a_thousand_a_second(tmp_path: Path) -> None:
     n = RATE_HZ * SECONDS
@@ -45,7 +39,7 @@ def test_the_recorder_keeps_every_image_at_a_thousand_a_second(tmp_path: Path) -
         pixels[i % 64, (i // 64) % 64] = i % 251
         payloads.append(encode(m.image(pixels, i), _IMAGE))
     bag = tmp_path / 'bag'
-    with GraphLauncher(_domain(), tmp_path / 'logs') as graph:
+    with GraphLauncher(private_domain(), tmp_path / 'logs') as graph:
         recorder = graph.start('recorder', {'output': str(bag), 'topics': 'image'})
         with dds.Bus('rate_publisher', domain_id=graph.domain_id) as bus:
             pub = bus.publisher('image')

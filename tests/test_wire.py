@@ -5,7 +5,6 @@ from __future__ import annotations
 from collections.abc import Iterator
 import json
 import os
-import random
 import re
 import subprocess
 import sys
@@ -14,6 +13,7 @@ import time
 from typing import Any
 import zlib
 
+from conftest import private_domain
 from cyclonedds.builtin import (
     BuiltinDataReader,
     BuiltinTopicDcpsParticipant,
@@ -64,11 +64,6 @@ def _rosbags_bytes(msg: Any, typename: str) -> bytes:
 
 def _padded(data: bytes) -> bytes:
     return data + b'\0' * (-len(data) % 4)
-
-
-def private_domain() -> int:
-    """A random DDS domain in 1..200, so that concurrent tests do not see each other."""
-    return random.SystemRandom().randint(1, 200)
 
 
 # ---- hypothesis strategies for any message type, from its wire fields ----
