@@ -261,3 +261,36 @@ def test_bag_info_reads_a_bag_of_another_namespace(tmp_path, capsys):
     assert info['episodes']['total'] == 2 and info['episodes']['success'] == 1
     assert main(['bag', 'info', str(tmp_path / 'bag'), '--namespace', '/aod', '--json']) == 0
     assert json.loads(capsys.readouterr().out)['episodes']['total'] == 0
+
+
+def test_an_error_the_episode_went_on_after_is_not_its_end(tmp_path):
+    """A forged ERROR (or another node's) in the middle of an episode: the policy ignored it
+    and went on, so the bag's account must too; bag check names it."""
+    from bilinear_aod.episodes import check_bag
+    from bilinear_aod.episodes.synthetic import synthetic_episode
+    from bilinear_aod.episodes.writer import BagWriter
+    from bilinear_aod.interfaces import messages
+
+    ep = synthetic_episode(0, 10**18, rng=random.Random(0), outcome='success', steps=4)
+    _, _, t_mid = ep.messages[len(ep.messages) // 2]
+    forged = messages.episode_event(
+        t_mid, messages.ERROR, episode_id=ep.episode_id, step=1, message='forged'
+    )
+    with BagWriter(tmp_path / 'bag') as bag:
+        for topic, msg, t in sorted(
+            [*ep.messages, ('/aod/episode', forged, t_mid)], key=lambda r: r[2]
+        ):
+            bag.write(topic, msg, t)
+    (got,) = list(iter_episodes(tmp_path / 'bag'))
+    assert got.success and got.view_indices == ep.view_indices and got.problems == []
+    assert len(got.ignored_events) == 1 and 'forged' in got.ignored_events[0]
+    report = check_bag(tmp_path / 'bag')
+    assert report.ok
+    assert [p.kind for p in report.problems if p.kind == 'foreign'] == ['foreign']
+
+
+def test_an_error_that_ends_an_episode_still_ends_it(tmp_path):
+    truth = write_synthetic_bag(tmp_path / 'bag', ['error', 'success'])
+    got = {e.episode_id: e for e in iter_episodes(tmp_path / 'bag')}
+    assert got[truth[0].episode_id].outcome == Outcome.ERROR
+    assert got[truth[1].episode_id].success

@@ -167,6 +167,8 @@ def _check_content(report: CheckReport) -> None:
     report.undecodable = dict(reader.undecodable)
     report.episodes = Counter(str(e.outcome) for e in episodes)
     for episode in episodes:
+        for text in episode.ignored_events:
+            add('foreign', f'episode {episode.episode_id}: {text}', WARNING)
         if not episode.problems:
             continue
         report.incomplete.append(episode.episode_id)

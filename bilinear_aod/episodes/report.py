@@ -29,7 +29,8 @@ class Problem:
     kind: str
     """``truncated``, ``corrupt``, ``crc``, ``summary``, ``index``, ``metadata``, ``schema``,
     ``format``; ``decode`` (a message that does not decode), ``protocol`` (an episode with a
-    gap) or ``loss`` (what the recorder counted as not recorded)."""
+    gap), ``loss`` (what the recorder counted as not recorded) or ``foreign`` (an event an
+    episode went on after: forged, or another node's; ignored in its outcome)."""
     text: str
     """What is wrong, in words."""
     file: str

@@ -130,6 +130,9 @@ class Episode:
     """Log time of its terminal event (or last message)."""
     problems: list[str] = field(default_factory=list)
     """What is missing or inconsistent; an episode with problems is not trained on."""
+    ignored_events: list[str] = field(default_factory=list)
+    """Events recorded for it that were not part of it: an ERROR the episode went on after
+    (forged, or another node's), ignored in its outcome."""
 
     @property
     def counted(self) -> bool:
@@ -193,6 +196,7 @@ class _Builder:
     views: dict[int, EpisodeView] = field(default_factory=dict)
     detections: dict[int, Any] = field(default_factory=dict)
     problems: list[str] = field(default_factory=list)
+    ignored: list[str] = field(default_factory=list)
 
     def view(self, step: int) -> EpisodeView:
         return self.views.setdefault(step, EpisodeView(step))
@@ -200,7 +204,11 @@ class _Builder:
     def complete(self, need_images: bool, events_only: bool) -> bool:
         if self.terminal is None:
             return False
-        if self.terminal.event != END or events_only:
+        if self.terminal.event != END:
+            # Complete once the reorder window passed with nothing after it: an ERROR the
+            # episode goes on after was not its end (a forged or foreign event).
+            return False
+        if events_only:
             return True
         n = int(self.terminal.path_length)
         if self.start is None or any(k not in self.steps for k in range(1, n + 1)):
@@ -321,10 +329,13 @@ class EpisodeAssembler:
             b.start = msg
         elif event == STEP:
             step = int(msg.step)
+            self._supersede_error(b, step)
             if step in b.steps:
                 b.problems.append(f'two STEP events for step {step}')
             b.steps.setdefault(step, msg)
         elif event in (END, ERROR, ABORTED):
+            if event != ERROR:
+                self._supersede_error(b, None)
             if b.terminal is not None:
                 b.problems.append('two terminal events')
             else:
@@ -333,10 +344,23 @@ class EpisodeAssembler:
         else:
             b.problems.append(f'unknown event {event} at log time {log_time}')
 
+    @staticmethod
+    def _supersede_error(b: _Builder, step: int | None) -> None:
+        """The episode goes on (a later step, or its END): an ERROR before was not its end."""
+        t = b.terminal
+        if t is None or int(t.event) != ERROR or (step is not None and step <= int(t.step)):
+            return
+        b.ignored.append(
+            f'an ERROR event at step {int(t.step)} (log time {b.terminal_ns}) that the episode '
+            f'went on after, so not its end (forged, or from another node): {t.message[:200]!r}'
+        )
+        b.terminal = None
+
     def _on_next_view(self, msg: Any, log_time: int) -> None:
         b = self._builder(msg.episode_id, log_time)
         if b is not None:
             step = int(msg.step)
+            self._supersede_error(b, step)
             if step in b.next_views:
                 b.problems.append(f'two NextView messages for step {step}')
             b.next_views.setdefault(step, msg)
@@ -427,6 +451,7 @@ class EpisodeAssembler:
     def _build(self, b: _Builder) -> Episode:
         ep = Episode(b.episode_id, start_time_ns=b.first_ns, end_time_ns=b.last_ns)
         ep.problems = list(b.problems)
+        ep.ignored_events = list(b.ignored)
         head = b.start if b.start is not None else b.terminal
         if b.start is None:
             ep.problems.append('no START event (the bag starts in the middle of the episode)')
