@@ -284,7 +284,9 @@ def test_hostile_messages_alter_no_episode_and_are_each_logged_and_counted(
     sent = (rounds,) if rounds == 1 else tuple(range(1, rounds + 1))
     for counts in (policy, detector):
         assert counts['message too large'] in sent and counts['malformed image'] in sent
-    assert policy['undecodable sample'] == rounds
+    # the policy's own STEP and END events share its /aod/episode reader (KEEP_LAST 10) with
+    # the hostile event, and can push it out before it is taken when the machine is loaded
+    assert policy['undecodable sample'] in sent
     # the detection, the ERROR, the server's ERROR for index 999 (and late answers to a retry)
     forged = sum(v for k, v in policy.items() if k.startswith(('detection', 'ERROR')))
     assert forged >= (3 if rounds == 1 else 2) * rounds  # the ERRORs' topic is not flooded
