@@ -67,3 +67,19 @@ def launcher(tmp_path: Path) -> Iterator[Any]:
 
     with GraphLauncher(private_domain(), tmp_path / 'logs') as g:
         yield g
+
+
+@pytest.fixture(scope='session')
+def dataset(synth_root: Path) -> Any:
+    """The tiny synthetic dataset, loaded once."""
+    from bilinear_aod.scenes.dataset import Dataset
+
+    return Dataset(synth_root)
+
+
+@pytest.fixture(scope='session')
+def source(dataset: Any) -> Any:
+    """A scene source over :func:`dataset`."""
+    from bilinear_aod.scenes.source import BopSceneSource
+
+    return BopSceneSource(dataset)

@@ -28,16 +28,6 @@ from bilinear_aod.scenes.dataset import Dataset
 from bilinear_aod.scenes.source import BopSceneSource
 
 
-@pytest.fixture(scope='module')
-def dataset(synth_root: Path) -> Dataset:
-    return Dataset(synth_root)
-
-
-@pytest.fixture(scope='module')
-def source(dataset: Dataset) -> BopSceneSource:
-    return BopSceneSource(dataset)
-
-
 class _Graph:
     """A policy with a real server and detector answering its requests by hand."""
 

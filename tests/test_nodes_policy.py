@@ -30,16 +30,6 @@ from bilinear_aod.scenes.dataset import Dataset
 from bilinear_aod.scenes.source import BopSceneSource
 
 
-@pytest.fixture(scope='module')
-def dataset(synth_root: Path) -> Dataset:
-    return Dataset(synth_root)
-
-
-@pytest.fixture(scope='module')
-def source(dataset: Dataset) -> BopSceneSource:
-    return BopSceneSource(dataset)
-
-
 def _graph(
     tmp_path: Path, dataset: Dataset, source: BopSceneSource, greedy: Any = None, **params: Any
 ) -> tuple[LocalGraph, PolicyNode, EpisodeRecorder]:
