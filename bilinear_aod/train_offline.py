@@ -44,7 +44,7 @@ from bilinear_aod.episodes import Episode, episode_transitions, iter_episodes
 from bilinear_aod.errors import BilinearAodError
 from bilinear_aod.evaluate import EpisodePlan, EvalResult, evaluate, start_seed
 from bilinear_aod.experiments import task_variant
-from bilinear_aod.interfaces.messages import identified_mask
+from bilinear_aod.interfaces.messages import identified_ids, identified_mask
 from bilinear_aod.nets import QNetConfig
 from bilinear_aod.scenes.grid import GRID
 from bilinear_aod.task import TaskConfig, next_views
@@ -300,9 +300,7 @@ class RecordedViews:
         for view in episode.views:
             if view.image is None or view.detection is None:
                 raise ValueError(f'{where} was read without images or detections')
-            ids = frozenset(
-                int(o) for o, ok in zip(view.detection.object_ids, view.detection.identified) if ok
-            )
+            ids = identified_ids(view.detection)
             key = (episode.scene_id, view.view_index)
             known = self._views.get(key)
             if known is not None:

@@ -26,6 +26,7 @@ __all__ = [
     'detection',
     'episode_event',
     'header',
+    'identified_ids',
     'identified_mask',
     'image',
     'image_array',
@@ -240,6 +241,15 @@ def box_tuple(msg: Any) -> tuple[float, float, float, float, float]:
     )
 
 
+def identified_ids(msg: Any) -> frozenset[int]:
+    """The object ids a ``Detection`` flags identified.
+
+    :param msg: the detection message.
+    :return: the ids.
+    """
+    return frozenset(int(obj) for obj, ok in zip(msg.object_ids, msg.identified) if ok)
+
+
 def identified_mask(msg: Any, targets: Sequence[int]) -> int:
     """The targets a ``Detection`` flags identified, as a bit mask.
 
@@ -247,12 +257,8 @@ def identified_mask(msg: Any, targets: Sequence[int]) -> int:
     :param targets: the episode's target ids.
     :return: bit ``i`` set where ``targets[i]`` is identified at this view.
     """
-    order = [int(t) for t in targets]
-    mask = 0
-    for obj, ok in zip(msg.object_ids, msg.identified):
-        if ok and int(obj) in order:
-            mask |= 1 << order.index(int(obj))
-    return mask
+    ids = identified_ids(msg)
+    return sum(1 << i for i, t in enumerate(targets) if int(t) in ids)
 
 
 def detection(
