@@ -10,6 +10,7 @@ __all__ = [
     'BLIND_KINDS',
     'BUDGET_NAMES',
     'GRIDWORLD_TASKS',
+    'NETWORKS',
     'TASKS',
 ]
 
@@ -17,6 +18,8 @@ AOD_TASKS: tuple[str, ...] = ('aod-map', 'aod-mop1', 'aod-mop2')
 """Active object detection tasks, one per variant of the paper's Table 1."""
 GRIDWORLD_TASKS: tuple[str, ...] = ('gridworld10', 'gridworld20')
 """The paper's Grid Worlds."""
+NETWORKS: tuple[str, ...] = ('linear', 'bilinear')
+"""The Q-network kinds: the paper's linear baseline and its bilinear network."""
 TASKS: tuple[str, ...] = AOD_TASKS + GRIDWORLD_TASKS
 """Every task name ``train`` accepts."""
 BUDGET_NAMES: tuple[str, ...] = ('paper', 'small', 'tiny')

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from bilinear_aod.catalog import BASELINE_NAMES, BLIND_KINDS, GRIDWORLD_TASKS
+from bilinear_aod.catalog import BASELINE_NAMES, BLIND_KINDS, GRIDWORLD_TASKS, NETWORKS
 from bilinear_aod.executor import ExecutorConfig, Job, run_jobs
 from bilinear_aod.experiments import Budget, env_factory, make_env, task_family
 from bilinear_aod.scenes.dataset import Dataset, load_dataset
@@ -281,7 +281,7 @@ def reproduce_table1(
     out: str | Path,
     data: str | Path | None = None,
     variants: Sequence[str] = ('map', 'mop1', 'mop2'),
-    policies: Sequence[str] = ('linear', 'bilinear'),
+    policies: Sequence[str] = NETWORKS,
     seeds: Sequence[int] | None = None,
     progress: bool = True,
     command: str = '',
@@ -664,7 +664,7 @@ def reproduce_fig5(
     budget: Budget,
     out: str | Path,
     tasks: Sequence[str] = ('gridworld10', 'gridworld20'),
-    policies: Sequence[str] = ('linear', 'bilinear'),
+    policies: Sequence[str] = NETWORKS,
     seeds: Sequence[int] | None = None,
     progress: bool = True,
     command: str = '',
@@ -709,16 +709,16 @@ def reproduce_fig5(
         {'run': o.name, 'error': o.error, 'host': o.host} for o in outcomes if not o.ok
     ]
     done = {o.name for o in outcomes if o.ok}
-    # runs of other Grid Worlds finished earlier in this folder are reported too
-    for t in GRIDWORLD_TASKS:
-        if t not in tasks:
-            done |= {
-                f'{t}-{p}-s{s}'
-                for p in policies
-                for s in seeds
-                if (out / 'runs' / f'{t}-{p}-s{s}' / 'done.json').is_file()
-            }
+    # runs of other Grid Worlds or networks finished earlier in this folder are reported too
+    done |= {
+        f'{t}-{p}-s{s}'
+        for t in GRIDWORLD_TASKS
+        for p in NETWORKS
+        for s in seeds
+        if (out / 'runs' / f'{t}-{p}-s{s}' / 'done.json').is_file()
+    }
     tasks = [t for t in GRIDWORLD_TASKS if t in tasks or any(n.startswith(f'{t}-') for n in done)]
+    policies = [p for p in NETWORKS if p in policies or any(f'-{p}-s' in n for n in done)]
     window, level = budget.converge_window, budget.converge_level
     for t, p, s in [(t, p, s) for t in tasks for p in policies for s in seeds]:
         name = f'{t}-{p}-s{s}'

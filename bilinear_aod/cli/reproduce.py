@@ -19,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     :param sub: the top-level subparsers.
     """
-    from bilinear_aod.catalog import BUDGET_NAMES, GRIDWORLD_TASKS
+    from bilinear_aod.catalog import BUDGET_NAMES, GRIDWORLD_TASKS, NETWORKS
 
     p = sub.add_parser(
         'reproduce',
@@ -44,6 +44,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         choices=GRIDWORLD_TASKS,
         help='fig5: the Grid Worlds to train (both); runs of others already in OUT are reported '
         'too',
+    )
+    p.add_argument(
+        '--networks',
+        nargs='+',
+        default=list(NETWORKS),
+        choices=NETWORKS,
+        help='fig5: the networks to train (both); finished runs of others already in OUT are '
+        'reported too',
     )
     p.add_argument('--threads', type=int, default=None, help='torch CPU threads')
     add_compute_args(p)
@@ -112,6 +120,7 @@ def _run(args: argparse.Namespace) -> int:
             budget,
             args.out,
             tasks=args.tasks,
+            policies=args.networks,
             seeds=args.seeds,
             progress=not args.json,
             command=command,

@@ -22,7 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     :param sub: the top-level subparsers.
     """
-    from bilinear_aod.catalog import BUDGET_NAMES, TASKS
+    from bilinear_aod.catalog import BUDGET_NAMES, NETWORKS, TASKS
 
     p = sub.add_parser(
         'train',
@@ -34,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         'net, train), then the flags.',
     )
     p.add_argument('--task', required=True, choices=TASKS)
-    p.add_argument('--policy', required=True, choices=('linear', 'bilinear'))
+    p.add_argument('--policy', required=True, choices=NETWORKS)
     add_data_arg(p)
     p.add_argument('--out', type=Path, required=True, help='run folder (must not hold a run)')
     p.add_argument('--budget', choices=BUDGET_NAMES, default='paper', help='preset (paper)')

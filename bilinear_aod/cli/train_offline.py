@@ -24,7 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     :param sub: the top-level subparsers.
     """
-    from bilinear_aod.catalog import AOD_TASKS, BUDGET_NAMES
+    from bilinear_aod.catalog import AOD_TASKS, BUDGET_NAMES, NETWORKS
 
     p = sub.add_parser(
         'train-offline',
@@ -43,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument('--bags', nargs='+', type=Path, required=True, help='episode bags')
     p.add_argument('--task', default='aod-map', choices=AOD_TASKS)
-    p.add_argument('--policy', required=True, choices=('linear', 'bilinear'))
+    p.add_argument('--policy', required=True, choices=NETWORKS)
     p.add_argument('--out', type=Path, required=True, help='run folder (must not hold a run)')
     p.add_argument('--budget', choices=BUDGET_NAMES, default='paper', help='network preset')
     p.add_argument('--updates', type=int, default=20_000, help='gradient updates (20,000)')
