@@ -34,10 +34,15 @@ small journal file (locked while the process lives); a policy that starts and fi
 left by a dead session (``kill -9``) publishes ``ABORTED`` for that episode before its own
 first one, and a policy that shuts down mid-episode publishes ``ABORTED`` itself.
 
+With ``require_recorder``, episodes run only while a recorder is matched on ``/aod/episode``
+and acknowledges their events: the policy waits for one, pauses when it goes, and runs again
+the episode in flight and the finished ones it did not acknowledge.
+
 The parts live beside it: the journal and its lock in :mod:`bilinear_aod.nodes.journal`, the
 start-view schedule in :mod:`bilinear_aod.nodes.schedule`, the running episode's state and the
-finished episodes in :mod:`bilinear_aod.nodes.episode`; this module is the node: start-up,
-the handlers and the step that turns a complete view into a move.
+finished episodes in :mod:`bilinear_aod.nodes.episode`, the watch on the recorder in
+:mod:`bilinear_aod.nodes.recorder_presence`; this module is the node: start-up, the handlers,
+the pauses and the step that turns a complete view into a move.
 """
 
 from __future__ import annotations
@@ -70,6 +75,7 @@ from bilinear_aod.nodes.episode import OUTCOMES, EpisodeResult, RunningEpisode, 
 from bilinear_aod.nodes.errors import MissingCheckpointError
 from bilinear_aod.nodes.guard import InputGuard, InputLimits, clip, session_of
 from bilinear_aod.nodes.journal import SessionJournal
+from bilinear_aod.nodes.recorder_presence import RecorderPresence
 from bilinear_aod.nodes.schedule import SCHEDULES, make_schedule
 from bilinear_aod.nodes.sources import check_source, open_dataset
 from bilinear_aod.paths import default_data_dir
@@ -262,7 +268,6 @@ class PolicyNode(NodeLogic):
         self.session = secrets.token_hex(4)
         """Random id of this process's session: the prefix of its episode ids."""
         self.results: list[EpisodeResult] = []
-        self._unconfirmed = 0  # finished episodes at the end of results the recorder may lack
         self._running_since: float | None = None
         self._done_at: float | None = None
         """Finished episodes, in order."""
@@ -279,11 +284,13 @@ class PolicyNode(NodeLogic):
         self._run: RunningEpisode | None = None
         self._images: OrderedDict[int, Any] = OrderedDict()
         self._detections: OrderedDict[int, Any] = OrderedDict()
-        self.pauses = 0
-        """Times the policy paused for want of a recorder (``require_recorder``)."""
-        self.paused_s = 0.0
-        """Seconds spent paused for want of a recorder."""
-        self._paused_at: float | None = None
+        self.recorder = RecorderPresence(
+            ports,
+            required=params.require_recorder,
+            ack_timeout_s=params.recorder_ack_timeout_s,
+            confirm_every=params.recorder_confirm_every,
+        )
+        """Whether the recorder is there (``require_recorder``), and the pauses for want of it."""
         self._own_errors: set[int] = set()
         self._state = 'waiting'
         self._waiting_since = ports.monotonic()
@@ -376,10 +383,9 @@ class PolicyNode(NodeLogic):
                 self._state = 'settling'
                 self._ready_at = now
         if self._state == 'paused':
-            if not self._recorder_present(0.0):
+            if not self.recorder.present():
                 return
-            self.paused_s += now - (self._paused_at or now)
-            self._paused_at = None
+            self.recorder.resume(now)
             self.log.warning('policy: a recorder is matched on episode again: resuming')
             self._state, self._ready_at = 'settling', now
         if self._state == 'settling' and now - self._ready_at >= self.params.start_delay_s:
@@ -393,7 +399,7 @@ class PolicyNode(NodeLogic):
         run = self._run
         if self._state != 'running' or run is None:
             return
-        if self.params.require_recorder and self.ports.matched('pub', 'episode') < 1:
+        if not self.recorder.matched():
             self._pause('the recorder disappeared in the middle of an episode')
             return
         if now < run.deadline:
@@ -417,27 +423,9 @@ class PolicyNode(NodeLogic):
 
     # -- the recorder ------------------------------------------------------------------------
 
-    def _recorder_present(self, ack_timeout_s: float) -> bool:
-        """Whether a recorder is matched on ``episode`` and has acknowledged what was sent."""
-        if not self.params.require_recorder:
-            return True
-        if self.ports.matched('pub', 'episode') < 1:
-            return False
-        return self.ports.acked('episode', ack_timeout_s)
-
-    def _confirm_recorded(self) -> bool:
-        """Whether the recorder acknowledged every event so far; if not, the episodes finished
-        since the last confirmation run again and the policy pauses."""
-        if self._unconfirmed and not self._recorder_present(self.params.recorder_ack_timeout_s):
-            self._pause("the recorder did not acknowledge the episodes' events")
-            return False
-        self._unconfirmed = 0
-        return True
-
-    def _requeue_unconfirmed(self, why: str) -> None:
-        """The finished episodes the recorder has not acknowledged do not count: run them
+    def _requeue_unconfirmed(self, n: int, why: str) -> None:
+        """The ``n`` finished episodes the recorder has not acknowledged do not count: run them
         again (they are the last ones finished, so their plans are just before ``_next``)."""
-        n, self._unconfirmed = self._unconfirmed, 0
         if not n:
             return
         for result in self.results[len(self.results) - n :]:
@@ -450,9 +438,7 @@ class PolicyNode(NodeLogic):
     def _pause(self, why: str) -> None:
         """Stop running episodes until a recorder is back; re-run the one in flight and those
         the recorder has not acknowledged."""
-        self._requeue_unconfirmed(why)
-        self.pauses += 1
-        self._paused_at = self.ports.monotonic()
+        self._requeue_unconfirmed(self.recorder.pause(), why)
         self._state = 'paused'
         text = f'policy: {why}: pausing until a recorder is matched on episode'
         if self._run is not None:
@@ -492,7 +478,7 @@ class PolicyNode(NodeLogic):
 
     def _start_next(self) -> None:
         while self._next < len(self.schedule):
-            if self.params.require_recorder and self.ports.matched('pub', 'episode') < 1:
+            if not self.recorder.matched():
                 self._pause('no recorder matched on episode')
                 return
             plan = self.schedule[self._next]
@@ -691,14 +677,10 @@ class PolicyNode(NodeLogic):
                 self._event(messages.END, run, success=success, path_length=step),
             )
             self._finish(run, 'success' if success else 'failure')
-            if self.params.require_recorder:
-                # it counts once the recorder acknowledges its events, or runs again
-                self._unconfirmed += 1
-                last = self._next >= len(self.schedule)
-                if (
-                    last or self._unconfirmed >= self.params.recorder_confirm_every
-                ) and not self._confirm_recorded():
-                    return
+            # it counts once the recorder acknowledges its events, or runs again
+            if not self.recorder.episode_finished(last=self._next >= len(self.schedule)):
+                self._pause("the recorder did not acknowledge the episodes' events")
+                return
             self._start_next()
             return
         self._write_journal(run)
@@ -805,8 +787,8 @@ class PolicyNode(NodeLogic):
             'episodes': len(self.results),
             'scheduled': len(self.schedule),
             'rejected': dict(sorted(self.checks.rejected.items())),
-            'recorder_pauses': self.pauses,
-            'paused_s': self.paused_s,
+            'recorder_pauses': self.recorder.pauses,
+            'paused_s': self.recorder.paused_s,
             'running_s': self._running_s(),
             'counted': len(counted),
             'outcomes': outcomes,
