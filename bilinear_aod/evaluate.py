@@ -11,7 +11,7 @@ counted at the action limit.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 import hashlib
 from typing import Any
 
@@ -20,11 +20,11 @@ from tqdm import tqdm
 
 from bilinear_aod.envs.aod import AODEnv
 from bilinear_aod.envs.baselines import Policy
+from bilinear_aod.outcome import EpisodeOutcome, Outcome
 from bilinear_aod.task import SceneTask
 
 __all__ = [
     'EpisodePlan',
-    'EpisodeRecord',
     'EvalResult',
     'Rates',
     'evaluate',
@@ -117,26 +117,6 @@ def start_plans(tasks: Iterable[SceneTask], seed: int, start_stride: int = 1) ->
     ]
 
 
-@dataclass(frozen=True)
-class EpisodeRecord:
-    """One evaluation episode."""
-
-    scene_id: str
-    """Scene."""
-    start_view: int
-    """Start view index."""
-    targets: tuple[int, ...]
-    """Target object ids."""
-    success: bool
-    """Whether every target was identified within the action limit."""
-    path_length: int
-    """Actions taken."""
-    views: tuple[int, ...]
-    """Views visited, the start view first."""
-    actions: tuple[int, ...]
-    """Actions taken."""
-
-
 @dataclass
 class EvalResult:
     """Every episode of an evaluation, and the figures pooled over them."""
@@ -147,7 +127,7 @@ class EvalResult:
     """Split evaluated."""
     variant: str
     """Task variant."""
-    episodes: list[EpisodeRecord] = field(default_factory=list)
+    episodes: list[EpisodeOutcome] = field(default_factory=list)
     """The episodes, by scene then start view."""
 
     @property
@@ -204,7 +184,7 @@ class EvalResult:
         """Summary, per-scene figures and optionally every episode, JSON-ready."""
         out = {**self.summary(), 'per_scene': self.per_scene()}
         if episodes:
-            out['episode_records'] = [asdict(e) for e in self.episodes]
+            out['episode_records'] = [e.as_dict() for e in self.episodes]
         return out
 
 
@@ -215,7 +195,7 @@ def evaluate(
     seed: int = 0,
     scene_ids: Iterable[str] | None = None,
     progress: bool = False,
-    on_episode: Callable[[EpisodeRecord], None] | None = None,
+    on_episode: Callable[[EpisodeOutcome], None] | None = None,
     start_stride: int = 1,
     plans: Sequence[EpisodePlan] | None = None,
 ) -> EvalResult:
@@ -255,11 +235,11 @@ def evaluate(
             views.append(int(info['view_index']))
             done = terminated or truncated
             success = terminated
-        rec = EpisodeRecord(
+        rec = EpisodeOutcome(
             sid,
             start,
             tuple(info['targets']),
-            bool(success),
+            Outcome.SUCCESS if success else Outcome.FAILURE,
             len(actions),
             tuple(views),
             tuple(actions),

@@ -14,7 +14,7 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from bilinear_aod.evaluate import EpisodeRecord  # noqa: E402
+from bilinear_aod.outcome import EpisodeOutcome  # noqa: E402
 from bilinear_aod.scenes.grid import GRID, ViewGrid  # noqa: E402
 
 __all__ = ['plot_trajectories']
@@ -32,7 +32,7 @@ def _unwrap_cols(cols: Sequence[int], n_cols: int) -> list[float]:
 
 
 def plot_trajectories(
-    episodes: Sequence[EpisodeRecord],
+    episodes: Sequence[EpisodeOutcome],
     identifiable: dict[str, np.ndarray],
     out: str | Path,
     title: str = '',

@@ -12,7 +12,6 @@ import pytest
 from bilinear_aod.episodes import (
     BagReader,
     EpisodeAssembler,
-    Outcome,
     episode_stats,
     episode_transitions,
     iter_episodes,
@@ -21,6 +20,7 @@ from bilinear_aod.episodes import (
 from bilinear_aod.episodes.synthetic import fake_image, write_synthetic_bag
 from bilinear_aod.interfaces import typestore
 from bilinear_aod.interfaces.messages import image_array
+from bilinear_aod.outcome import Outcome
 from bilinear_aod.scenes.grid import DIRECTIONS, GRID
 
 OUTCOMES = ['success', 'failure', 'error', 'success', 'aborted', 'failure', 'success']

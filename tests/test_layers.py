@@ -29,7 +29,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ('detection', 'scenes.synth'),
     ('task', 'task_stats'),
     ('envs',),
-    ('nets', 'agents', 'train', 'evaluate', 'probe', 'plots', 'experiments', 'compute'),
+    ('nets', 'agents', 'train', 'evaluate', 'outcome', 'probe', 'plots', 'experiments', 'compute'),
     ('episodes', 'train_offline'),
     ('nodes',),
     ('graph',),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +27,7 @@ from bilinear_aod.nodes import (
     ViewpointServer,
     ViewpointServerParams,
 )
+from bilinear_aod.outcome import EpisodeOutcome
 from bilinear_aod.scenes.dataset import Dataset
 from bilinear_aod.scenes.source import BopSceneSource
 
@@ -43,16 +45,9 @@ def _graph(
     return graph, policy, rec
 
 
-def _same_episodes(graph_results: list[Any], records: list[Any]) -> None:
-    assert len(graph_results) == len(records)
-    for got, want in zip(graph_results, records):
-        assert (got.scene_id, got.start_view, got.targets) == (
-            want.scene_id,
-            want.start_view,
-            want.targets,
-        )
-        assert (got.success, got.path_length) == (want.success, want.path_length)
-        assert got.actions == list(want.actions) and got.views == list(want.views)
+def _same_episodes(graph_results: list[EpisodeOutcome], records: list[EpisodeOutcome]) -> None:
+    """The node's episodes are evaluation's, but for the graph's episode ids."""
+    assert [replace(r, episode_id='') for r in graph_results] == records
 
 
 @pytest.mark.parametrize('behaviour', ['oracle', 'random'])
@@ -143,7 +138,7 @@ def test_epsilon_noise_changes_actions_and_the_recorded_name(
     env = make_aod_env(dataset, split='unseen')
     oracle = evaluate(env, make_baseline('oracle', env, 0))
     assert policy.policy_name == 'oracle-eps0.5'
-    assert [r.actions for r in policy.results] != [list(e.actions) for e in oracle.episodes]
+    assert [r.actions for r in policy.results] != [e.actions for e in oracle.episodes]
     assert {e.policy for e in iter_episodes(tmp_path / 'bag', events_only=True)} == {
         'oracle-eps0.5'
     }

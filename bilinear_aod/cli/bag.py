@@ -11,13 +11,13 @@ from typing import Any
 
 from bilinear_aod.episodes import (
     BagReader,
-    Outcome,
     check_bag,
     episode_stats,
     iter_episodes,
     salvage_bag,
 )
 from bilinear_aod.nodes.guard import session_of
+from bilinear_aod.outcome import Outcome
 
 
 def register(subparsers: Any) -> None:

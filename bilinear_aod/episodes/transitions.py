@@ -24,7 +24,6 @@ from __future__ import annotations
 from collections import Counter, OrderedDict
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
-import enum
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -43,6 +42,7 @@ from bilinear_aod.interfaces.messages import (
     STEP,
     image_array,
 )
+from bilinear_aod.outcome import Outcome
 
 __all__ = [
     'DEFAULT_REORDER_WINDOW_NS',
@@ -50,7 +50,6 @@ __all__ = [
     'EpisodeAssembler',
     'bag_namespace',
     'EpisodeView',
-    'Outcome',
     'PolicyStats',
     'Transition',
     'default_observation',
@@ -65,21 +64,6 @@ DEFAULT_REORDER_WINDOW_NS = 2_000_000_000
 
 DEFAULT_STALE_NS = 120_000_000_000
 """An episode with no message for this long (log time) is closed as incomplete."""
-
-
-class Outcome(enum.StrEnum):
-    """How an episode ended."""
-
-    SUCCESS = 'success'
-    """END with success: every target identified."""
-    FAILURE = 'failure'
-    """END without success: the step budget ran out."""
-    ABORTED = 'aborted'
-    """ABORTED: cut short (restart, shutdown); not counted in SR, not trained on."""
-    ERROR = 'error'
-    """ERROR: could not go on (unknown scene, lost node); not counted, not trained on."""
-    INCOMPLETE = 'incomplete'
-    """No terminal event in the bag (cut short, or the bag starts or ends mid-episode)."""
 
 
 @dataclass

@@ -1,9 +1,9 @@
-"""The state of the policy's running episode, and how each episode went.
+"""The state of the policy's running episode, and the latency figures of its summary.
 
 :class:`RunningEpisode` is what the policy node knows about the episode in progress: the step
 whose view it awaits, the view and detection that arrived for it, the targets found so far,
-and the request's deadline. :class:`EpisodeResult` is a finished episode, as the node's summary
-and the demo report give it.
+and the request's deadline. A finished episode is an
+:class:`~bilinear_aod.outcome.EpisodeOutcome`, as evaluation in process gives it too.
 """
 
 from __future__ import annotations
@@ -16,39 +16,7 @@ import numpy as np
 from bilinear_aod.evaluate import EpisodePlan
 from bilinear_aod.task import SceneTask
 
-__all__ = ['OUTCOMES', 'EpisodeResult', 'RunningEpisode', 'percentiles']
-
-OUTCOMES = ('success', 'failure', 'error', 'aborted')
-"""How an episode can end."""
-
-
-@dataclass
-class EpisodeResult:
-    """How one episode went."""
-
-    episode_id: str
-    """``<session>-<n>``."""
-    scene_id: str
-    """Its scene."""
-    start_view: int
-    """Its start view index."""
-    targets: tuple[int, ...]
-    """Its target object ids."""
-    outcome: str
-    """``success``, ``failure``, ``error`` or ``aborted``."""
-    path_length: int
-    """Actions taken."""
-    views: list[int] = field(default_factory=list)
-    """View indices visited, the start view first."""
-    actions: list[int] = field(default_factory=list)
-    """Action ids taken."""
-    message: str = ''
-    """Why an ERROR or ABORTED episode ended."""
-
-    @property
-    def success(self) -> bool:
-        """Whether every target was identified."""
-        return self.outcome == 'success'
+__all__ = ['RunningEpisode', 'percentiles']
 
 
 @dataclass

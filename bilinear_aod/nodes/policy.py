@@ -44,7 +44,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 import json
 import os
 from pathlib import Path
@@ -66,12 +66,13 @@ from bilinear_aod.envs.observation import message_observation
 from bilinear_aod.evaluate import rates
 from bilinear_aod.interfaces import messages
 from bilinear_aod.nodes.base import NodeLogic, Ports
-from bilinear_aod.nodes.episode import OUTCOMES, EpisodeResult, RunningEpisode, percentiles
+from bilinear_aod.nodes.episode import RunningEpisode, percentiles
 from bilinear_aod.nodes.errors import MissingCheckpointError
 from bilinear_aod.nodes.guard import InputGuard, InputLimits, clip, session_of
 from bilinear_aod.nodes.journal import SessionJournal
 from bilinear_aod.nodes.schedule import SCHEDULES, make_schedule
 from bilinear_aod.nodes.sources import check_source, open_dataset
+from bilinear_aod.outcome import OUTCOMES, EpisodeOutcome
 from bilinear_aod.paths import default_data_dir
 from bilinear_aod.scenes.dataset import SPLITS, Dataset
 from bilinear_aod.task import VARIANTS, SceneTask, TaskConfig
@@ -80,7 +81,6 @@ __all__ = [
     'BEHAVIOURS',
     'SCHEDULES',
     'SHIPPED_CHECKPOINT',
-    'EpisodeResult',
     'PolicyNode',
     'PolicyParams',
     'make_schedule',
@@ -261,7 +261,7 @@ class PolicyNode(NodeLogic):
         self.schedule = make_schedule(params, self.dataset, self.config, self._task)
         self.session = secrets.token_hex(4)
         """Random id of this process's session: the prefix of its episode ids."""
-        self.results: list[EpisodeResult] = []
+        self.results: list[EpisodeOutcome] = []
         self._unconfirmed = 0  # finished episodes at the end of results the recorder may lack
         self._running_since: float | None = None
         self._done_at: float | None = None
@@ -767,16 +767,16 @@ class PolicyNode(NodeLogic):
     def _finish(self, run: RunningEpisode, outcome: str, message: str = '') -> None:
         views = run.views if outcome in ('success', 'failure') else run.views[: run.step]
         self.results.append(
-            EpisodeResult(
-                run.episode_id,
+            EpisodeOutcome(
                 run.plan.scene_id,
                 run.plan.start_view,
                 run.plan.targets,
                 outcome,
                 len(run.actions),
-                list(views),
-                list(run.actions),
-                message,
+                tuple(views),
+                tuple(run.actions),
+                episode_id=run.episode_id,
+                message=message,
             )
         )
         self._run = None
@@ -793,9 +793,9 @@ class PolicyNode(NodeLogic):
 
         :return: a JSON-ready dict.
         """
-        counted = [r for r in self.results if r.outcome in ('success', 'failure')]
+        counted = [r for r in self.results if r.counted]
         figures = rates((r.success, r.path_length) for r in counted)
-        outcomes = {k: sum(r.outcome == k for r in self.results) for k in OUTCOMES}
+        outcomes = {str(k): sum(r.outcome == k for r in self.results) for k in OUTCOMES}
         return {
             'policy': self.policy_name,
             'backend': self.backend,
@@ -818,7 +818,7 @@ class PolicyNode(NodeLogic):
                 'request_to_detection': percentiles(self.request_latency_s),
                 'step_cycle': percentiles(self.cycle_s),
             },
-            'results': [asdict(r) for r in self.results],
+            'results': [r.as_dict() for r in self.results],
         }
 
     def _running_s(self) -> float | None:

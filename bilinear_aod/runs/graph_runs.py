@@ -207,7 +207,7 @@ def compare_episodes(
     """Where the episodes rebuilt from a bag differ from in-process evaluation.
 
     :param graph_episodes: :class:`~bilinear_aod.episodes.Episode` objects in schedule order.
-    :param in_process: :class:`~bilinear_aod.evaluate.EpisodeRecord` objects in the same
+    :param in_process: :class:`~bilinear_aod.outcome.EpisodeOutcome` objects in the same
         order.
     :return: one entry per differing episode (empty when they all agree).
     """
