@@ -74,8 +74,7 @@ def test_graph_episodes_equal_in_process_evaluation_episode_by_episode(
     assert [e.problems for e in episodes] == [[] for _ in episodes]
     assert all(e.trainable for e in episodes)
     for ep, rec_ in zip(episodes, want.episodes):
-        assert ep.view_indices == list(rec_.views) and ep.actions == list(rec_.actions)
-        assert ep.success == rec_.success and ep.policy == behaviour
+        assert replace(ep.result, episode_id='') == rec_ and ep.policy == behaviour
         assert ep.rewards[-1] == (1.0 if rec_.success else -1.0)
     (stats,) = episode_stats(episodes).values()
     assert stats.sr == pytest.approx(want.sr) and stats.apl == pytest.approx(want.apl)

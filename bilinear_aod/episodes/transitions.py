@@ -42,7 +42,7 @@ from bilinear_aod.interfaces.messages import (
     STEP,
     image_array,
 )
-from bilinear_aod.outcome import Outcome
+from bilinear_aod.outcome import COUNTED, EpisodeOutcome, Outcome
 
 __all__ = [
     'DEFAULT_REORDER_WINDOW_NS',
@@ -89,8 +89,13 @@ class Episode:
     """One episode, rebuilt from the bag."""
 
     episode_id: str
+    """``<session>-<n>``."""
     scene_id: str = ''
+    """Its scene (from START, or the terminal event without one)."""
     target_ids: tuple[int, ...] = ()
+    """Its target object ids."""
+    start_view: int = -1
+    """The view index its START names (-1 without a START)."""
     policy: str = ''
     """Name of the behaviour policy (``bilinear``, ``random``, ``oracle``...)."""
     views: list[EpisodeView] = field(default_factory=list)
@@ -103,9 +108,10 @@ class Episode:
     """The ``NextView`` messages, in step order (Q-values included)."""
     identified: list[tuple[bool, ...]] = field(default_factory=list)
     """Per STEP event, which targets had been identified so far."""
-    success: bool = False
     path_length: int = 0
+    """Actions taken: the END event's count, else the last step recorded."""
     outcome: Outcome = Outcome.INCOMPLETE
+    """How it ended."""
     message: str = ''
     """The END/ERROR/ABORTED event's message text."""
     start_time_ns: int = 0
@@ -119,9 +125,14 @@ class Episode:
     (forged, or another node's), ignored in its outcome."""
 
     @property
+    def success(self) -> bool:
+        """Whether it ended with a successful END."""
+        return self.outcome == Outcome.SUCCESS
+
+    @property
     def counted(self) -> bool:
         """Whether it counts towards SR and APL (it ended with END)."""
-        return self.outcome in (Outcome.SUCCESS, Outcome.FAILURE)
+        return self.outcome in COUNTED
 
     @property
     def trainable(self) -> bool:
@@ -132,6 +143,24 @@ class Episode:
     def view_indices(self) -> list[int]:
         """The path on the grid, start view first."""
         return [v.view_index for v in self.views]
+
+    @property
+    def result(self) -> EpisodeOutcome:
+        """How it went, in the vocabulary of evaluation and the policy node's summary.
+
+        Its views are the views rebuilt (none for an episode read with ``events_only``).
+        """
+        return EpisodeOutcome(
+            self.scene_id,
+            self.start_view,
+            self.target_ids,
+            self.outcome,
+            self.path_length,
+            tuple(self.view_indices),
+            tuple(self.actions),
+            episode_id=self.episode_id,
+            message=self.message,
+        )
 
 
 class Transition(NamedTuple):
@@ -443,6 +472,8 @@ class EpisodeAssembler:
             ep.scene_id = head.scene_id
             ep.target_ids = tuple(int(t) for t in head.target_ids)
             ep.policy = head.policy
+        if b.start is not None:
+            ep.start_view = int(b.start.view_index)
         term = b.terminal
         if term is None:
             ep.outcome = Outcome.INCOMPLETE
@@ -453,8 +484,7 @@ class EpisodeAssembler:
             ep.message = term.message
             event = int(term.event)
             if event == END:
-                ep.success = bool(term.success)
-                ep.outcome = Outcome.SUCCESS if ep.success else Outcome.FAILURE
+                ep.outcome = Outcome.SUCCESS if term.success else Outcome.FAILURE
                 n = int(term.path_length)
             else:
                 ep.outcome = Outcome.ERROR if event == ERROR else Outcome.ABORTED

@@ -16,7 +16,7 @@ stops them in order and reports. ``bilinear-aod demo`` runs it on a dataset fold
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import datetime
 import json
 import os
@@ -26,7 +26,7 @@ from typing import Any
 
 from bilinear_aod.envs import AODEnv
 from bilinear_aod.envs.baselines import QPolicy, make_baseline
-from bilinear_aod.episodes import check_bag, episode_stats, iter_episodes
+from bilinear_aod.episodes import Episode, check_bag, episode_stats, iter_episodes
 from bilinear_aod.episodes.scene_bag import SceneBagDataset
 from bilinear_aod.evaluate import EvalResult, evaluate
 from bilinear_aod.graph.errors import GraphError
@@ -34,6 +34,7 @@ from bilinear_aod.graph.launch import GraphLauncher, free_domain, graph_running
 from bilinear_aod.interfaces import NAMESPACE
 from bilinear_aod.nodes.errors import MissingCheckpointError
 from bilinear_aod.nodes.policy import SHIPPED_CHECKPOINT
+from bilinear_aod.outcome import EpisodeOutcome
 from bilinear_aod.task import TaskConfig
 
 __all__ = [
@@ -202,12 +203,15 @@ def _checkpoint_path(behaviour: str, checkpoint: Path | None) -> Path | None:
 
 
 def compare_episodes(
-    graph_episodes: Sequence[Any], in_process: Sequence[Any]
+    graph_episodes: Sequence[Episode], in_process: Sequence[EpisodeOutcome]
 ) -> list[dict[str, Any]]:
     """Where the episodes rebuilt from a bag differ from in-process evaluation.
 
-    :param graph_episodes: :class:`~bilinear_aod.episodes.Episode` objects in schedule order.
-    :param in_process: :class:`~bilinear_aod.outcome.EpisodeOutcome` objects in the same
+    Two episodes agree when their :class:`~bilinear_aod.outcome.EpisodeOutcome` do, but for
+    the graph's episode id and message (an in-process episode has neither).
+
+    :param graph_episodes: episodes rebuilt from the bag, in schedule order.
+    :param in_process: the episodes of :func:`bilinear_aod.evaluate.evaluate`, in the same
         order.
     :return: one entry per differing episode (empty when they all agree).
     """
@@ -216,21 +220,14 @@ def compare_episodes(
         out.append(
             {'problem': f'{len(graph_episodes)} episodes in the bag, {len(in_process)} in process'}
         )
-    for k, (got, want) in enumerate(zip(graph_episodes, in_process)):
-        mine = (got.scene_id, got.view_indices, got.actions, got.success, got.path_length)
-        theirs = (
-            want.scene_id,
-            list(want.views),
-            list(want.actions),
-            want.success,
-            want.path_length,
-        )
-        if mine != theirs or not got.counted:
+    for k, (episode, want) in enumerate(zip(graph_episodes, in_process)):
+        got = episode.result
+        if replace(got, episode_id='', message='') != want or not got.counted:
             out.append(
                 {
                     'episode': k,
                     'episode_id': got.episode_id,
-                    'graph': {'outcome': str(got.outcome), 'views': got.view_indices},
+                    'graph': {'outcome': str(got.outcome), 'views': list(got.views)},
                     'in_process': {'success': want.success, 'views': list(want.views)},
                 }
             )
