@@ -47,18 +47,14 @@ def recorded(tmp_path_factory: pytest.TempPathFactory):
 def test_episodes_match_what_was_played(recorded) -> None:
     bag, truth = recorded
     episodes = {e.episode_id: e for e in iter_episodes(bag)}
-    assert sorted(episodes) == sorted(t.episode_id for t in truth)
+    assert sorted(episodes) == sorted(t.result.episode_id for t in truth)
     for t in truth:
-        e = episodes[t.episode_id]
-        assert e.outcome == Outcome(t.outcome)
-        assert (e.scene_id, e.target_ids, e.policy) == (t.scene_id, t.target_ids, t.policy)
-        assert e.view_indices == t.view_indices
-        assert e.actions == t.actions
-        assert e.rewards == t.rewards
+        e = episodes[t.result.episode_id]
+        # scene, targets, start view, outcome, path, actions, length, id and message at once
+        assert e.result == t.result
+        assert (e.policy, e.rewards) == (t.policy, t.rewards)
         if e.counted:
             assert e.problems == [], e.problems
-            assert e.path_length == len(t.actions)
-            assert e.success == (t.outcome == 'success')
         for k, view in enumerate(e.views):
             assert view.image.dtype == np.uint8 and view.image.shape == (48, 64, 3)
             np.testing.assert_array_equal(
@@ -70,8 +66,9 @@ def test_episodes_match_what_was_played(recorded) -> None:
 def test_moves_follow_the_grid(recorded) -> None:
     _, truth = recorded
     for t in truth:
-        for k, action in enumerate(t.actions):
-            assert GRID.move(t.view_indices[k], DIRECTIONS[action]) == t.view_indices[k + 1]
+        views = t.result.views
+        for k, action in enumerate(t.result.actions):
+            assert GRID.move(views[k], DIRECTIONS[action]) == views[k + 1]
 
 
 def test_error_and_aborted_episodes_are_neither_counted_nor_trained(recorded) -> None:
@@ -88,14 +85,14 @@ def test_sr_and_apl_per_policy(recorded) -> None:
     bag, truth = recorded
     stats = episode_stats(iter_episodes(bag, events_only=True))
     for policy in ('bilinear', 'random'):
-        mine = [t for t in truth if t.policy == policy and t.outcome in ('success', 'failure')]
-        wins = [t for t in mine if t.outcome == 'success']
+        mine = [t.result for t in truth if t.policy == policy and t.result.counted]
+        wins = [r for r in mine if r.success]
         s = stats[policy]
         assert s.counted == len(mine)
         assert s.sr == pytest.approx(len(wins) / len(mine))
         if wins:
-            assert s.apl == pytest.approx(np.mean([len(t.actions) for t in wins]))
-        assert s.apl_all == pytest.approx(np.mean([len(t.actions) for t in mine]))
+            assert s.apl == pytest.approx(np.mean([r.path_length for r in wins]))
+        assert s.apl_all == pytest.approx(np.mean([r.path_length for r in mine]))
     total = sum(sum(s.outcomes.values()) for s in stats.values())
     assert total == len(OUTCOMES)
 
@@ -103,14 +100,14 @@ def test_sr_and_apl_per_policy(recorded) -> None:
 def test_transitions_chain_views_and_end_where_the_episode_ends(recorded) -> None:
     bag, truth = recorded
     transitions = list(iter_transitions(bag))
-    trainable = [t for t in truth if t.outcome in ('success', 'failure')]
-    assert len(transitions) == sum(len(t.actions) for t in trainable)
+    trainable = [t for t in truth if t.result.counted]
+    assert len(transitions) == sum(len(t.result.actions) for t in trainable)
     by_episode: dict[str, list] = {}
     for tr in transitions:
         by_episode.setdefault(tr.episode_id, []).append(tr)
     for t in trainable:
-        steps = by_episode.get(t.episode_id, [])
-        assert [s.action for s in steps] == t.actions
+        steps = by_episode.get(t.result.episode_id, [])
+        assert tuple(s.action for s in steps) == t.result.actions
         assert [s.reward for s in steps] == t.rewards
         for a, b in zip(steps, steps[1:]):
             np.testing.assert_array_equal(a.next_obs, b.obs)
@@ -229,9 +226,10 @@ def test_episodes_are_read_under_the_namespace_the_bag_was_recorded_in(tmp_path,
     with BagReader(tmp_path / 'bag') as bag:
         assert bag_namespace(bag) == namespace
     got = list(iter_episodes(tmp_path / 'bag'))
-    assert [e.episode_id for e in got] == [t.episode_id for t in truth]
-    assert [e.view_indices for e in got] == [t.view_indices for t in truth]
-    assert len(list(iter_transitions(tmp_path / 'bag'))) == sum(len(t.actions) for t in truth)
+    assert [e.result for e in got] == [t.result for t in truth]
+    assert len(list(iter_transitions(tmp_path / 'bag'))) == sum(
+        t.result.path_length for t in truth
+    )
     # the old default, named explicitly, finds nothing there
     assert list(iter_episodes(tmp_path / 'bag', namespace='/aod')) == []
 
@@ -274,7 +272,7 @@ def test_an_error_the_episode_went_on_after_is_not_its_end(tmp_path):
     ep = synthetic_episode(0, 10**18, rng=random.Random(0), outcome='success', steps=4)
     _, _, t_mid = ep.messages[len(ep.messages) // 2]
     forged = messages.episode_event(
-        t_mid, messages.ERROR, episode_id=ep.episode_id, step=1, message='forged'
+        t_mid, messages.ERROR, episode_id=ep.result.episode_id, step=1, message='forged'
     )
     with BagWriter(tmp_path / 'bag') as bag:
         for topic, msg, t in sorted(
@@ -282,7 +280,7 @@ def test_an_error_the_episode_went_on_after_is_not_its_end(tmp_path):
         ):
             bag.write(topic, msg, t)
     (got,) = list(iter_episodes(tmp_path / 'bag'))
-    assert got.success and got.view_indices == ep.view_indices and got.problems == []
+    assert got.result == ep.result and got.success and got.problems == []
     assert len(got.ignored_events) == 1 and 'forged' in got.ignored_events[0]
     report = check_bag(tmp_path / 'bag')
     assert report.ok
@@ -292,5 +290,5 @@ def test_an_error_the_episode_went_on_after_is_not_its_end(tmp_path):
 def test_an_error_that_ends_an_episode_still_ends_it(tmp_path):
     truth = write_synthetic_bag(tmp_path / 'bag', ['error', 'success'])
     got = {e.episode_id: e for e in iter_episodes(tmp_path / 'bag')}
-    assert got[truth[0].episode_id].outcome == Outcome.ERROR
-    assert got[truth[1].episode_id].success
+    assert got[truth[0].result.episode_id].outcome == Outcome.ERROR
+    assert got[truth[1].result.episode_id].success

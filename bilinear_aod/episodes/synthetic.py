@@ -20,6 +20,7 @@ import numpy as np
 
 from bilinear_aod.episodes.writer import BagWriter
 from bilinear_aod.interfaces import NAMESPACE, messages
+from bilinear_aod.outcome import OUTCOMES, EpisodeOutcome, Outcome
 from bilinear_aod.scenes.grid import AZIMUTH_STEP_DEG, DIRECTIONS, ELEVATIONS_DEG, GRID
 
 __all__ = ['SyntheticEpisode', 'synthetic_episode', 'write_synthetic_bag']
@@ -29,16 +30,15 @@ __all__ = ['SyntheticEpisode', 'synthetic_episode', 'write_synthetic_bag']
 class SyntheticEpisode:
     """The truth about one synthetic episode, to compare a rebuilt one with."""
 
-    episode_id: str
     number: int
-    scene_id: str
-    target_ids: tuple[int, ...]
+    """Its number (its id is ``ep<number>``; its images encode it)."""
     policy: str
-    outcome: str
-    """``success``, ``failure``, ``error`` or ``aborted``."""
-    view_indices: list[int] = field(default_factory=list)
-    actions: list[int] = field(default_factory=list)
+    """The behaviour policy name its events carry."""
+    result: EpisodeOutcome
+    """How it went: scene, targets, start view, outcome, path, actions, id and the terminal
+    message, as :attr:`bilinear_aod.episodes.Episode.result` rebuilds it from the bag."""
     rewards: list[float] = field(default_factory=list)
+    """``rewards[k]`` was received for the k-th action."""
     messages: list[tuple[str, Any, int]] = field(default_factory=list)
     """(topic, message, log time) in publication order."""
 
@@ -83,22 +83,29 @@ def synthetic_episode(
     :param dt_ns: log time between consecutive messages.
     :param namespace: the graph namespace of its topics.
     :return: the episode's truth and messages.
+    :raises ValueError: for an outcome outside :data:`~bilinear_aod.outcome.OUTCOMES`.
     """
     ns = namespace.rstrip('/')
-    ep = SyntheticEpisode(f'ep{number}', number, scene_id, tuple(target_ids), policy, outcome)
+    episode_id, ended = f'ep{number}', Outcome(outcome)
+    if ended not in OUTCOMES:
+        raise ValueError(f'a synthetic episode ends with {", ".join(OUTCOMES)}, not {outcome!r}')
     t = t0_ns
     targets = list(target_ids)
+    sent: list[tuple[str, Any, int]] = []
+    views: list[int] = []
+    actions: list[int] = []
+    rewards: list[float] = []
 
     def emit(topic: str, msg: Any) -> None:
         nonlocal t
-        ep.messages.append((topic, msg, t))
+        sent.append((topic, msg, t))
         t += dt_ns
 
     def event(kind: int, step: int, view: int, **kw: Any) -> Any:
         return messages.episode_event(
             t,
             kind,
-            episode_id=ep.episode_id,
+            episode_id=episode_id,
             scene_id=scene_id,
             target_ids=targets,
             step=step,
@@ -115,7 +122,7 @@ def synthetic_episode(
             f'{ns}/viewpoint',
             messages.viewpoint(
                 stamp,
-                episode_id=ep.episode_id,
+                episode_id=episode_id,
                 step=step,
                 scene_id=scene_id,
                 index=view,
@@ -129,7 +136,7 @@ def synthetic_episode(
             f'{ns}/detection',
             messages.detection(
                 stamp,
-                episode_id=ep.episode_id,
+                episode_id=episode_id,
                 step=step,
                 scene_id=scene_id,
                 view_index=view,
@@ -142,10 +149,11 @@ def synthetic_episode(
         )
 
     view = rng.randrange(GRID.n_views)
-    ep.view_indices.append(view)
+    views.append(view)
     emit(f'{ns}/episode', event(messages.START, 0, view))
-    n = steps if outcome in ('success', 'failure') else steps // 2
-    serve(0, view, outcome == 'success' and n == 0)
+    counted = ended in (Outcome.SUCCESS, Outcome.FAILURE)
+    n = steps if counted else steps // 2
+    serve(0, view, ended == Outcome.SUCCESS and n == 0)
     for k in range(1, n + 1):
         direction = rng.randrange(4)
         nxt = GRID.move(view, DIRECTIONS[direction])
@@ -153,7 +161,7 @@ def synthetic_episode(
             f'{ns}/next_view',
             messages.next_view(
                 t,
-                episode_id=ep.episode_id,
+                episode_id=episode_id,
                 step=k,
                 scene_id=scene_id,
                 current_index=view,
@@ -164,8 +172,8 @@ def synthetic_episode(
                 q_values=np.array([rng.random() for _ in range(4)], np.float32),
             ),
         )
-        last = k == n and outcome in ('success', 'failure')
-        hit = last and outcome == 'success'
+        last = k == n and counted
+        hit = last and ended == Outcome.SUCCESS
         serve(k, nxt, hit)
         reward = (1.0 if hit else -1.0) if last else 0.0
         emit(
@@ -179,19 +187,32 @@ def synthetic_episode(
                 identified=np.full(len(targets), hit, bool),
             ),
         )
-        ep.actions.append(direction)
-        ep.rewards.append(reward)
-        ep.view_indices.append(nxt)
+        actions.append(direction)
+        rewards.append(reward)
+        views.append(nxt)
         view = nxt
-    if outcome in ('success', 'failure'):
+    message = ''
+    if counted:
         emit(
             f'{ns}/episode',
-            event(messages.END, n, view, success=outcome == 'success', path_length=n),
+            event(messages.END, n, view, success=ended == Outcome.SUCCESS, path_length=n),
         )
     else:
-        kind = messages.ERROR if outcome == 'error' else messages.ABORTED
-        emit(f'{ns}/episode', event(kind, n, view, message=f'synthetic {outcome}'))
-    return ep
+        kind = messages.ERROR if ended == Outcome.ERROR else messages.ABORTED
+        message = f'synthetic {ended}'
+        emit(f'{ns}/episode', event(kind, n, view, message=message))
+    result = EpisodeOutcome(
+        scene_id,
+        views[0],
+        tuple(target_ids),
+        ended,
+        n,
+        tuple(views),
+        tuple(actions),
+        episode_id=episode_id,
+        message=message,
+    )
+    return SyntheticEpisode(number, policy, result, rewards, sent)
 
 
 def write_synthetic_bag(
