@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +27,7 @@ from bilinear_aod.nodes import (
     ViewpointServer,
     ViewpointServerParams,
 )
+from bilinear_aod.outcome import EpisodeOutcome
 from bilinear_aod.scenes.dataset import Dataset
 from bilinear_aod.scenes.source import BopSceneSource
 
@@ -43,16 +45,9 @@ def _graph(
     return graph, policy, rec
 
 
-def _same_episodes(graph_results: list[Any], records: list[Any]) -> None:
-    assert len(graph_results) == len(records)
-    for got, want in zip(graph_results, records):
-        assert (got.scene_id, got.start_view, got.targets) == (
-            want.scene_id,
-            want.start_view,
-            want.targets,
-        )
-        assert (got.success, got.path_length) == (want.success, want.path_length)
-        assert got.actions == list(want.actions) and got.views == list(want.views)
+def _same_episodes(graph_results: list[EpisodeOutcome], records: list[EpisodeOutcome]) -> None:
+    """The node's episodes are evaluation's, but for the graph's episode ids."""
+    assert [replace(r, episode_id='') for r in graph_results] == records
 
 
 @pytest.mark.parametrize('behaviour', ['oracle', 'random'])
@@ -79,8 +74,7 @@ def test_graph_episodes_equal_in_process_evaluation_episode_by_episode(
     assert [e.problems for e in episodes] == [[] for _ in episodes]
     assert all(e.trainable for e in episodes)
     for ep, rec_ in zip(episodes, want.episodes):
-        assert ep.view_indices == list(rec_.views) and ep.actions == list(rec_.actions)
-        assert ep.success == rec_.success and ep.policy == behaviour
+        assert replace(ep.result, episode_id='') == rec_ and ep.policy == behaviour
         assert ep.rewards[-1] == (1.0 if rec_.success else -1.0)
     (stats,) = episode_stats(episodes).values()
     assert stats.sr == pytest.approx(want.sr) and stats.apl == pytest.approx(want.apl)
@@ -143,7 +137,7 @@ def test_epsilon_noise_changes_actions_and_the_recorded_name(
     env = make_aod_env(dataset, split='unseen')
     oracle = evaluate(env, make_baseline('oracle', env, 0))
     assert policy.policy_name == 'oracle-eps0.5'
-    assert [r.actions for r in policy.results] != [list(e.actions) for e in oracle.episodes]
+    assert [r.actions for r in policy.results] != [e.actions for e in oracle.episodes]
     assert {e.policy for e in iter_episodes(tmp_path / 'bag', events_only=True)} == {
         'oracle-eps0.5'
     }
