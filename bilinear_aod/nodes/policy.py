@@ -78,7 +78,7 @@ from bilinear_aod.nodes.journal import SessionJournal
 from bilinear_aod.nodes.recorder_presence import RecorderPresence
 from bilinear_aod.nodes.schedule import SCHEDULES, make_schedule
 from bilinear_aod.nodes.sources import check_source, open_dataset
-from bilinear_aod.outcome import OUTCOMES, EpisodeOutcome
+from bilinear_aod.outcome import COUNTED, OUTCOMES, EpisodeOutcome, Outcome
 from bilinear_aod.paths import default_data_dir
 from bilinear_aod.scenes.dataset import SPLITS, Dataset
 from bilinear_aod.task import VARIANTS, SceneTask, TaskConfig
@@ -429,7 +429,7 @@ class PolicyNode(NodeLogic):
         if not n:
             return
         for result in self.results[len(self.results) - n :]:
-            result.outcome, result.message = 'aborted', f'policy: {why}; it will run again'
+            result.outcome, result.message = Outcome.ABORTED, f'policy: {why}; it will run again'
         self._next -= n
         self.log.warning(
             f'{n} finished episode(s) not acknowledged by the recorder ({why}) will run again'
@@ -625,7 +625,7 @@ class PolicyNode(NodeLogic):
             )
             return
         self.log.error(f'{run.episode_id}: {clip(msg.message, 300)}')
-        self._finish(run, 'error', msg.message)
+        self._finish(run, Outcome.ERROR, msg.message)
         self._start_next()
 
     def _unasked(self, what: str, msg: Any) -> None:
@@ -676,7 +676,7 @@ class PolicyNode(NodeLogic):
                 'episode',
                 self._event(messages.END, run, success=success, path_length=step),
             )
-            self._finish(run, 'success' if success else 'failure')
+            self._finish(run, Outcome.SUCCESS if success else Outcome.FAILURE)
             # it counts once the recorder acknowledges its events, or runs again
             if not self.recorder.episode_finished(last=self._next >= len(self.schedule)):
                 self._pause("the recorder did not acknowledge the episodes' events")
@@ -744,10 +744,10 @@ class PolicyNode(NodeLogic):
         closing = self._event(event, run, message=message)
         self._own_errors.add(messages.stamp_ns(closing))  # it comes back on our own reader
         self.publish('episode', closing)
-        self._finish(run, 'error' if event == messages.ERROR else 'aborted', message)
+        self._finish(run, Outcome.ERROR if event == messages.ERROR else Outcome.ABORTED, message)
 
     def _finish(self, run: RunningEpisode, outcome: str, message: str = '') -> None:
-        views = run.views if outcome in ('success', 'failure') else run.views[: run.step]
+        views = run.views if outcome in COUNTED else run.views[: run.step]
         self.results.append(
             EpisodeOutcome(
                 run.plan.scene_id,
