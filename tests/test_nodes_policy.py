@@ -194,6 +194,32 @@ def test_a_lost_view_is_requested_once_more_then_the_episode_errors(
     assert policy.results[0].outcome == 'error'
 
 
+def test_a_missing_detection_is_named_as_such_not_as_a_missing_view(
+    tmp_path: Path, dataset: Dataset, source: BopSceneSource
+) -> None:
+    """A dead detector: the server's image and viewpoint come, the detection does not; the
+    warning and the ERROR say which part was missing (they once said "no view")."""
+    clock = {'t': 0.0}
+    graph = LocalGraph(monotonic=lambda: clock['t'])
+    graph.add(lambda p: ViewpointServer(ViewpointServerParams(), p, source=source))
+    settings = {
+        'start_delay_s': 0.0,
+        'view_timeout_s': 2.0,
+        'journal': str(tmp_path / 'journal.json'),
+        'episodes': 1,
+        'schedule': 'random',
+    }
+    policy = graph.add(lambda p: PolicyNode(PolicyParams(**settings), p, dataset))
+    assert isinstance(policy, PolicyNode)
+    while not policy.results and clock['t'] < 60:  # the start waits for the graph, then
+        clock['t'] += 0.5  # goes on without the detector; each step times out twice
+        graph.run()
+    (result,) = policy.results
+    assert result.outcome == 'error'
+    assert 'no detection (image and viewpoint came) for step 0' in result.message
+    assert 'asked twice' in result.message
+
+
 def test_an_error_from_the_server_ends_the_episode_without_a_second_error(
     tmp_path: Path, dataset: Dataset
 ) -> None:

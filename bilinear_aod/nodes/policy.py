@@ -404,20 +404,21 @@ class PolicyNode(NodeLogic):
             return
         if now < run.deadline:
             return
+        missing = _missing_parts(run)
         if not run.retried:
             run.retried = True
             run.clear_step()  # the second answer must be able to complete the step
             run.deadline = now + self.params.view_timeout_s
             self.log.warning(
-                f'{run.episode_id}: no complete view (image, viewpoint and detection) for '
-                f'step {run.step} within {self.params.view_timeout_s:g} s; requesting it again'
+                f'{run.episode_id}: {missing} for step {run.step} within '
+                f'{self.params.view_timeout_s:g} s; requesting it again'
             )
             self._request(run, run.step, run.expected)
             return
         self._end_abnormally(
             messages.ERROR,
-            f'policy: no view and detection for step {run.step} within '
-            f'{self.params.view_timeout_s:g} s, asked twice',
+            f'policy: {missing} for step {run.step} within {self.params.view_timeout_s:g} s, '
+            'asked twice',
         )
         self._start_next()
 
@@ -883,3 +884,13 @@ def _load_checkpoint(p: PolicyParams) -> tuple[Any, str, int]:
 
 def _ms(value: float | None) -> str:
     return 'n/a' if value is None else f'{value * 1e3:.2f} ms'
+
+
+def _missing_parts(run: RunningEpisode) -> str:
+    """What a timed-out step lacks, in words: ``no detection (image and viewpoint came)``, so
+    that the log names the node that did not answer (the detector when only it is missing)."""
+    parts = {'image': run.image, 'viewpoint': run.viewpoint, 'detection': run.detection}
+    absent = [name for name, value in parts.items() if value is None]
+    came = [name for name, value in parts.items() if value is not None]
+    text = 'no ' + ' and no '.join(absent) if absent else 'no complete view'
+    return f'{text} ({" and ".join(came)} came)' if came else text
