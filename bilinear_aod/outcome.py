@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import enum
 from typing import Any
 
-__all__ = ['COUNTED', 'OUTCOMES', 'EpisodeOutcome', 'Outcome']
+__all__ = ['COUNTED', 'OUTCOMES', 'Ended', 'EpisodeOutcome', 'Outcome']
 
 
 class Outcome(enum.StrEnum):
@@ -43,8 +43,25 @@ COUNTED: tuple[Outcome, ...] = (Outcome.SUCCESS, Outcome.FAILURE)
 """The outcomes SR and APL are taken over (the episodes that ended with END)."""
 
 
+class Ended:
+    """``success`` and ``counted`` of anything with an :class:`Outcome` ``outcome``: the
+    outcome of an evaluation or graph episode, and an episode rebuilt from a bag."""
+
+    outcome: Outcome
+
+    @property
+    def success(self) -> bool:
+        """Whether every target was identified within the action limit (a successful END)."""
+        return self.outcome == Outcome.SUCCESS
+
+    @property
+    def counted(self) -> bool:
+        """Whether it counts towards SR and APL (it ended with END)."""
+        return self.outcome in COUNTED
+
+
 @dataclass
-class EpisodeOutcome:
+class EpisodeOutcome(Ended):
     """One episode: where it started, the path it took and how it ended.
 
     ``outcome`` is made an :class:`Outcome` from its string; a value outside the vocabulary
@@ -76,16 +93,6 @@ class EpisodeOutcome:
         self.targets = tuple(int(t) for t in self.targets)
         self.views = tuple(int(v) for v in self.views)
         self.actions = tuple(int(a) for a in self.actions)
-
-    @property
-    def success(self) -> bool:
-        """Whether every target was identified within the action limit."""
-        return self.outcome == Outcome.SUCCESS
-
-    @property
-    def counted(self) -> bool:
-        """Whether it counts towards SR and APL (it ended with END)."""
-        return self.outcome in COUNTED
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready form: every field (the outcome as its string) and ``success``.

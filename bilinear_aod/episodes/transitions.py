@@ -42,7 +42,7 @@ from bilinear_aod.interfaces.messages import (
     STEP,
     image_array,
 )
-from bilinear_aod.outcome import COUNTED, EpisodeOutcome, Outcome
+from bilinear_aod.outcome import Ended, EpisodeOutcome, Outcome
 
 __all__ = [
     'DEFAULT_REORDER_WINDOW_NS',
@@ -85,7 +85,7 @@ class EpisodeView:
 
 
 @dataclass
-class Episode:
+class Episode(Ended):
     """One episode, rebuilt from the bag."""
 
     episode_id: str
@@ -123,16 +123,6 @@ class Episode:
     ignored_events: list[str] = field(default_factory=list)
     """Events recorded for it that were not part of it: an ERROR the episode went on after
     (forged, or another node's), ignored in its outcome."""
-
-    @property
-    def success(self) -> bool:
-        """Whether it ended with a successful END."""
-        return self.outcome == Outcome.SUCCESS
-
-    @property
-    def counted(self) -> bool:
-        """Whether it counts towards SR and APL (it ended with END)."""
-        return self.outcome in COUNTED
 
     @property
     def trainable(self) -> bool:
