@@ -10,7 +10,8 @@ the schedule finish, and then compares what the policy ran with what the bag hol
 ``burst``: 40 valid images at once; ``flood``: 20,000 small images as fast as the writer goes
 (more than the readers' 1,000-deep history and the injector's KEEP_LAST 10 writer history);
 ``big``: one 50 MB image (4096 x 4096 rgb8); ``utf8``: one well-formed EpisodeEvent whose
-frame_id is not UTF-8. It prints one JSON object per probe.
+frame_id is not UTF-8. It prints one JSON object per probe, with every node's peak memory
+just before and just after the injection.
 """
 
 from __future__ import annotations
@@ -71,6 +72,11 @@ def _payloads(probe: str) -> tuple[str, str, list[bytes]]:
     return 'episode', m.EPISODE_EVENT, [payload]
 
 
+def _peaks(graph: GraphLauncher) -> dict[str, float | None]:
+    """Each running node's peak resident memory so far, MB."""
+    return {name: _peak_rss_mb(node.proc.pid) for name, node in graph.nodes.items()}
+
+
 def _peak_rss_mb(pid: int) -> float | None:
     with contextlib.suppress(OSError):
         for line in Path(f'/proc/{pid}/status').read_text().splitlines():
@@ -110,9 +116,12 @@ def run_probe(probe: str, data: Path, episodes: int, work: Path) -> dict[str, An
                 raise SystemExit(f'probe {probe}: no reader of {topic} matched in 60 s')
             time.sleep(0.1)
         time.sleep(3.0)  # episodes are running by now
+        before = _peaks(graph)
         for payload in payloads:
             ddspy_write(writer._ref, payload + b'\0' * (-len(payload) % 4))
         writer.wait_for_acks(duration(seconds=30))
+        time.sleep(1.0)  # every node has taken the hostile samples by now
+        after = _peaks(graph)
         while graph.wait('policy', 0.5) is None:
             pass
         rss = _peak_rss_mb(graph.nodes['episode_recorder'].proc.pid)
@@ -137,6 +146,7 @@ def run_probe(probe: str, data: Path, episodes: int, work: Path) -> dict[str, An
         'incomplete': report.incomplete[:10],
         'recorder': status.to_dict() if status is not None else None,
         'recorder_peak_rss_mb': rss,
+        'peak_rss_mb_before_after': {n: [before[n], after[n]] for n in before},
         'recorder_warnings': [x for x in log.splitlines() if 'WARN' in x.upper()][:10],
         'reader_warnings': [str(w.message)[:200] for w in caught][:5],
     }
