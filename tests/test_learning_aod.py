@@ -12,6 +12,17 @@ so no learner can beat it there; beating it on unseen scenes takes a policy that
 image, which on the default set took 8,000 episodes with augmentation (about 30 min on one
 core, ``docs/results/shipped_v2``), far beyond a CI test. That claim is measured by the
 committed results, which always print the blind baselines beside the learner.
+
+On this tiny set the comparison on the unseen scene says nothing either way.
+``scripts/tiny_learning_vs_blind.py`` measured it on a 2-core AMD EPYC (seed 0, bilinear,
+mirror augmentation, trained on the two seen scenes):
+- every blind baseline fitted on the seen scenes scores 0 % on the unseen one, and random
+  6.4 % (8 of 125), so even random "beats" them there;
+- after 500 episodes (1.7 min) the learner scores 20.4 % seen and 0.0 % unseen;
+- after 1,500 episodes (6 min) it scores 71.6 % seen and 12.0 % unseen (15 of 125). Against
+  random's 8 of 125 that difference is not significant.
+A test of "learned beats the best blind baseline and random on unseen scenes" therefore needs
+a larger set and a longer run than CI has.
 """
 
 from __future__ import annotations
