@@ -892,5 +892,7 @@ def _missing_parts(run: RunningEpisode) -> str:
     parts = {'image': run.image, 'viewpoint': run.viewpoint, 'detection': run.detection}
     absent = [name for name, value in parts.items() if value is None]
     came = [name for name, value in parts.items() if value is not None]
-    text = 'no ' + ' and no '.join(absent) if absent else 'no complete view'
+    if not absent:
+        return 'no complete view'
+    text = 'no ' + (absent[0] if len(absent) == 1 else f'{", ".join(absent[:-1])} or {absent[-1]}')
     return f'{text} ({" and ".join(came)} came)' if came else text
