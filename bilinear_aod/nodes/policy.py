@@ -747,7 +747,7 @@ class PolicyNode(NodeLogic):
         self.publish('episode', closing)
         self._finish(run, Outcome.ERROR if event == messages.ERROR else Outcome.ABORTED, message)
 
-    def _finish(self, run: RunningEpisode, outcome: str, message: str = '') -> None:
+    def _finish(self, run: RunningEpisode, outcome: Outcome, message: str = '') -> None:
         views = run.views if outcome in COUNTED else run.views[: run.step]
         self.results.append(
             EpisodeOutcome(
