@@ -1,0 +1,62 @@
+"""What the greedy policy of a Grid World run does: its actions, how often it does not move,
+and how far apart its Q-values are.
+
+    .venv/bin/python scripts/gridworld_greedy.py runs/fig5_small_v2/runs/gridworld10-bilinear-s0
+
+Rolls the run's latest checkpoint greedily for a few episodes (100 steps each) in the run's
+own env (the budget's render and step limit) and prints one line: the greedy action counts,
+the steps on which the observation did not change (a bump: the agent stays), and the median
+spread max Q - min Q. A collapsed run shows one action, every step a bump, and a spread far
+below the 0.1 a bump costs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bilinear_aod.agents.checkpoint import load_agent
+from bilinear_aod.experiments import BUDGETS, env_factory
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('run', type=Path, help='a Grid World run folder')
+    parser.add_argument('--budget', default='small', choices=sorted(BUDGETS))
+    parser.add_argument('--episodes', type=int, default=5)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    agent, config = load_agent(args.run, load_replay=False)
+    task = config.task
+    budget = BUDGETS[args.budget]
+    env = env_factory(task, None, budget.observation_size(task), **budget.env_options(task))()
+    actions: collections.Counter[int] = collections.Counter()
+    spreads: list[float] = []
+    still = 0
+    for episode in range(args.episodes):
+        obs, _ = env.reset(seed=1000 + episode)
+        for _ in range(100):
+            x = torch.as_tensor(obs[None]).float().contiguous(memory_format=agent.memory_format)
+            with torch.no_grad():
+                q = agent.online(x)[0].numpy()
+            action = int(q.argmax())
+            actions[action] += 1
+            spreads.append(float(q.max() - q.min()))
+            nxt, _, terminated, truncated, _ = env.step(action)
+            still += int(np.array_equal(nxt, obs))
+            obs = nxt
+            if terminated or truncated:
+                break
+    steps = sum(actions.values())
+    print(
+        f'{args.run}: greedy actions {dict(sorted(actions.items()))}; the agent stayed on '
+        f'{still} of {steps} steps; median Q spread {np.median(spreads):.4f}'
+    )
+
+
+if __name__ == '__main__':
+    main()
