@@ -111,6 +111,10 @@ def _alive(pid: int) -> bool:
     return state != 'Z'
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT], ids=['SIGTERM', 'SIGINT'])
 def test_a_signal_stops_the_demo_and_every_node(
@@ -124,6 +128,10 @@ def test_a_signal_stops_the_demo_and_every_node(
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # a suite started in the background (`.ci/run &`) ignores SIGINT, and so would the
+        # demo it starts (Python keeps an inherited SIG_IGN): give it the default, as a shell
+        # in the foreground does
+        preexec_fn=_default_sigint,
     )
     try:
         deadline = time.monotonic() + 60
