@@ -9,9 +9,9 @@ the schedule finish, and then compares what the policy ran with what the bag hol
 
 ``burst``: 40 valid images at once; ``flood``: 20,000 small images as fast as the writer goes
 (more than the readers' 1,000-deep history and the injector's KEEP_LAST 10 writer history);
-``big``: one 50 MB image (4096 x 4096 rgb8); ``utf8``: one well-formed EpisodeEvent whose
-frame_id is not UTF-8. It prints one JSON object per probe, with every node's peak memory
-just before and just after the injection.
+``big``: one 50 MB image (4096 x 4096 rgb8), ``big20``: 20 of them; ``utf8``: one
+well-formed EpisodeEvent whose frame_id is not UTF-8. It prints one JSON object per probe,
+with every node's peak memory just before and just after the injection.
 """
 
 from __future__ import annotations
@@ -63,9 +63,10 @@ def _payloads(probe: str) -> tuple[str, str, list[bytes]]:
             img = m.image(np.full((8, 8, 3), i % 256, np.uint8), 10_000 + i)
             out.append(encode(img, img.__msgtype__))
         return 'image', 'sensor_msgs/msg/Image', out
-    if probe == 'big':
+    if probe in ('big', 'big20'):
         img = m.image(np.zeros((4096, 4096, 3), np.uint8), 7)
-        return 'image', 'sensor_msgs/msg/Image', [encode(img, img.__msgtype__)]
+        one = encode(img, img.__msgtype__)
+        return 'image', 'sensor_msgs/msg/Image', [one] * (20 if probe == 'big20' else 1)
     event = m.episode_event(5, m.START, episode_id='forged-1', scene_id='000001')
     event = dataclasses.replace(event, header=m.header(5, frame_id='A' * 100))
     payload = encode(event, m.EPISODE_EVENT).replace(b'A' * 100, b'\xff' * 100)
@@ -119,7 +120,9 @@ def run_probe(probe: str, data: Path, episodes: int, work: Path) -> dict[str, An
         before = _peaks(graph)
         for payload in payloads:
             ddspy_write(writer._ref, payload + b'\0' * (-len(payload) % 4))
-        writer.wait_for_acks(duration(seconds=30))
+        # cyclonedds-python's timeout path raises AttributeError (it names a missing constant)
+        with contextlib.suppress(AttributeError):
+            writer.wait_for_acks(duration(seconds=120))
         time.sleep(1.0)  # every node has taken the hostile samples by now
         after = _peaks(graph)
         while graph.wait('policy', 0.5) is None:
