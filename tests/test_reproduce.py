@@ -72,6 +72,29 @@ def test_tiny_fig5_reports_convergence_per_network(tmp_path):
     assert (out / 'fig5.png').stat().st_size > 0
 
 
+def test_fig5_of_one_network_reports_the_finished_runs_of_the_other(tmp_path):
+    """``--networks linear`` trains only linear; a bilinear run finished earlier in the folder
+    (e.g. carried over from another session) is reported beside it, not trained again."""
+    out = tmp_path / 'fig5'
+    for net, score in (('linear', -1.0), ('bilinear', 1.0)):
+        run = out / 'runs' / f'gridworld10-{net}-s0'
+        run.mkdir(parents=True)
+        rows = ''.join(f'{i},{score},3,1.0\n' for i in range(8))
+        (run / 'episodes.csv').write_text(
+            'episode,charts/episodic_return,charts/episodic_length,charts/success\n' + rows
+        )
+        (run / 'done.json').write_text('{"episodes": 8}\n')
+    budget = with_budget_overrides(BUDGETS['small'], converge_window=4, converge_level=0.5)
+    summary = reproduce_fig5(
+        budget, out, tasks=('gridworld10',), policies=('linear',), seeds=(0,), progress=False
+    )
+    assert set(summary['runs']) == {'gridworld10-linear-s0', 'gridworld10-bilinear-s0'}
+    assert summary['runs']['gridworld10-bilinear-s0']['converged_at'] == 4
+    assert summary['runs']['gridworld10-linear-s0']['converged_at'] is None
+    assert not (out / 'runs' / 'gridworld10-linear-s0' / 'checkpoint.pt').exists()  # not trained
+    assert '| gridworld10 | bilinear | 1 of 1 |' in (out / 'report.md').read_text()
+
+
 @pytest.mark.slow
 def test_tiny_table1_end_to_end(tmp_path, capsys):
     out = tmp_path / 'table1'
