@@ -40,9 +40,7 @@ def main() -> None:
     for episode in range(args.episodes):
         obs, _ = env.reset(seed=1000 + episode)
         for _ in range(100):
-            x = torch.as_tensor(obs[None]).float().contiguous(memory_format=agent.memory_format)
-            with torch.no_grad():
-                q = agent.online(x)[0].numpy()
+            q = agent.q_values(obs)  # the agent's own path: uint8 in, scaled by the network
             action = int(q.argmax())
             actions[action] += 1
             spreads.append(float(q.max() - q.min()))
