@@ -250,16 +250,16 @@ BUDGETS: dict[str, Budget] = {
             'train_every': 1,
             'learning_starts': 1000,
             'buffer_size': 100_000,
-            'target_update_episodes': 5,
+            'target_update_steps': 500,
             'epsilon_decay_episodes': 200,
         },
-        gridworld_image_size={'gridworld10': 20, 'gridworld20': 40},
-        gridworld_max_steps={'gridworld10': 400, 'gridworld20': 800},
+        gridworld_image_size={'gridworld10': 30, 'gridworld20': 60},
+        gridworld_max_steps={'gridworld10': 300, 'gridworld20': 600},
         notes='32 px images, 1,000 AOD episodes, batch 32, one update every 4 steps, target '
         'update every 25 episodes, double DQN with Huber loss, the best of 10 checkpoints by '
-        'seen-scene success; Grid World: 400 episodes, an update every step, two pixels per '
-        'cell, a step limit of 40 per cell of the side, narrow streams (8-16 channels), all '
-        'transitions kept, target update every 5 episodes, epsilon decayed over 200 episodes',
+        'seen-scene success; Grid World: 400 episodes, an update every step, three pixels per '
+        'cell, a step limit of 30 per cell of the side, narrow streams (8-16 channels), all '
+        'transitions kept, target update every 500 steps, epsilon decayed over 200 episodes',
     ),
     'paper': Budget(
         name='paper',

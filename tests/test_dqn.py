@@ -182,6 +182,24 @@ def test_target_syncs_every_target_update_episodes():
     assert agent.target_syncs == 1
 
 
+def test_target_syncs_every_target_update_steps_and_never_by_episodes():
+    agent = _agent(target_update_steps=7, target_update_episodes=1)
+    _feed(agent, 6)
+    assert agent.updates > 0 and agent.target_syncs == 0
+    assert not _same_weights(agent.online, agent.target)
+    assert agent.end_episode() is False  # episodes no longer sync
+    assert agent.target_syncs == 0
+    _feed(agent, 1, start=6)  # step 7: the update runs, then the sync copies its weights
+    assert agent.target_syncs == 1 and _same_weights(agent.online, agent.target)
+    _feed(agent, 7, start=7)
+    assert agent.target_syncs == 2
+
+
+def test_target_update_steps_must_be_positive():
+    with pytest.raises(ValueError, match='target_update_steps'):
+        DQNConfig(target_update_steps=0)
+
+
 def test_grad_clip_norm_bounds_the_gradient():
     agent = _agent(grad_clip_norm=1e-3)
     metrics = _feed(agent, 6)[-1]

@@ -175,7 +175,7 @@ def test_gridworld_limit_and_pixels():
     env = make_gridworld_env(10, max_steps=4)
     obs, _ = env.reset()
     assert obs.shape == (3, 64, 64) and obs.dtype == np.uint8
-    assert (obs[:, 0, 0] == 255).all()  # the agent is white, top-left
+    assert tuple(obs[:, 0, 0]) == (220, 30, 30)  # the agent is red, top-left
     rewards = [env.step(0)[1] for _ in range(4)]
     assert rewards[-1] == pytest.approx(-0.1)
     layout_lines = layout_text(20).splitlines()

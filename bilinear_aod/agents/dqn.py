@@ -72,7 +72,13 @@ class DQNConfig:
     """Replay capacity in transitions (paper: 10,000)."""
     target_update_episodes: int = 400
     """Copy the online network into the target network every this many episodes (paper: 400
-    for AOD, 100 for Grid World; :meth:`for_task` sets it by task)."""
+    for AOD, 100 for Grid World; :meth:`for_task` sets it by task). Ignored when
+    ``target_update_steps`` is set."""
+    target_update_steps: int | None = None
+    """``None`` (the paper): the target network is synced by episodes. An integer: sync it every
+    this many environment steps instead, whatever the episodes' lengths (not in the paper; the
+    ``small`` Grid World budget, where a 400-step episode would otherwise hold 400 updates
+    between syncs and a short one 25)."""
     prioritized: bool = True
     """Prioritized experience replay (paper: yes, Schaul et al.); ``False``: uniform."""
     per_alpha: float = 0.6
@@ -141,6 +147,10 @@ class DQNConfig:
         for name in ('per_alpha', 'per_beta0', 'epsilon_start', 'epsilon_end'):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f'{name} must be in [0, 1], got {getattr(self, name)}')
+        if self.target_update_steps is not None and self.target_update_steps < 1:
+            raise ValueError(
+                f'target_update_steps must be None or at least 1, got {self.target_update_steps}'
+            )
         if self.per_beta_anneal_episodes is not None and self.per_beta_anneal_episodes < 0:
             raise ValueError('per_beta_anneal_episodes must be None or non-negative')
         if self.loss not in get_args(LossKind):
@@ -404,6 +414,10 @@ class DQNAgent:
         """
         return GreedyPolicy(self.online, self.device, backend='eager', precision=self.precision)
 
+    def _sync_due_by_steps(self) -> bool:
+        period = self.config.target_update_steps
+        return period is not None and self.steps % period == 0
+
     def observe(
         self,
         obs: np.ndarray,
@@ -413,7 +427,8 @@ class DQNAgent:
         terminated: bool,
         truncated: bool,
     ) -> dict[str, float]:
-        """Store a transition and update when due (every ``train_every`` steps once learning).
+        """Store a transition, update when due (every ``train_every`` steps once learning) and
+        sync the target network when ``target_update_steps`` says so (after that update).
 
         :param obs: observation the action was taken in.
         :param action: the action.
@@ -427,16 +442,22 @@ class DQNAgent:
         done = bool(terminated) or (bool(truncated) and not self.config.bootstrap_on_truncation)
         self.replay.add(obs, action, reward, next_obs, done)
         self.steps += 1
+        metrics: dict[str, float] = {}
         if self.learning and self.steps % self.config.train_every == 0:
-            return self.update()
-        return {}
+            metrics = self.update()
+        if self._sync_due_by_steps():
+            self.sync_target()
+        return metrics
 
     def end_episode(self) -> bool:
-        """Count a finished episode and sync the target network when its period is reached.
+        """Count a finished episode and sync the target network when its period is reached
+        (``target_update_episodes``; never when ``target_update_steps`` is set).
 
         :return: whether the target network was synced.
         """
         self.episodes += 1
+        if self.config.target_update_steps is not None:
+            return False
         if self.episodes % self.config.target_update_episodes == 0:
             self.sync_target()
             return True

@@ -14,9 +14,13 @@ Manhattan distance (the walls matter). :func:`layout` returns them and :func:`la
 draws them; ``docs/gridworld.md`` shows both default layouts. The episode limit (not in the
 paper) is ``10 * size`` steps.
 
-Observations are ``(3, S, S)`` uint8 images (``S`` = ``image_size``; 64 by default, 32 in the
-``small`` and ``tiny`` budgets): free cells light grey, walls black, the goal green, the agent
-white, each cell a block of about ``S / size`` pixels (nearest-neighbour resizing).
+Observations are ``(3, S, S)`` uint8 images (``S`` = ``image_size``; 64 by default, three
+pixels a cell in the ``small`` budget): free cells light grey, walls black, the goal green, the
+agent red, each cell a block of about ``S / size`` pixels (nearest-neighbour resizing). The
+colours are ours (the paper shows none). The agent was white once: on light grey it differs by
+55 levels in each channel, and a Q-network learned to ignore it (identical Q-values on every
+cell, ``docs/results/fig5_small_v3/README.md``); red differs from every other colour by at
+least 170 levels in some channel.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ _MOVES = {'left': (0, -1), 'right': (0, 1), 'up': (-1, 0), 'down': (1, 0)}
 _FREE = (200, 200, 200)
 _WALL = (0, 0, 0)
 _GOAL = (40, 190, 60)
-_AGENT = (255, 255, 255)
+_AGENT = (220, 30, 30)
 
 
 def shortest_path_length(walls: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> int:
