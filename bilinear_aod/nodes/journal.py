@@ -1,7 +1,11 @@
 """The policy's session journal: the open episode on disk, locked while its process lives.
 
-A policy writes the episode it is running to a small JSON file (atomically, via a temporary
-file) and clears it when the episode closes. The file is locked (``flock`` on a ``.lock``
+A policy writes the episode it is running to a small JSON file, at every step, and removes it
+when the episode closes. The file is rewritten in place, one ``pwrite`` of the whole JSON text
+padded with spaces to the longest text written so far, so that a process killed at any moment
+leaves either the old or the new state and never a mix (JSON allows trailing whitespace). A
+temporary file and a rename per step cost about 0.5 ms on this ext4, a fifth of the graph's
+step; the in-place write about 0.013 ms. The file is locked (``flock`` on a ``.lock``
 beside it) for the life of the process, so that two live policies never share one journal; a
 policy that finds a journal left behind by a dead session (``kill -9``) closes that episode
 with ``ABORTED`` before its own first one.
@@ -30,6 +34,8 @@ class SessionJournal:
         self.path = path
         """The journal file."""
         self._lock_fd: int | None = _lock(path)
+        self._fd: int | None = None
+        self._width = 0
 
     def read(self) -> dict[str, Any] | None:
         """The state a previous session left, or ``None`` when there is none.
@@ -45,17 +51,26 @@ class SessionJournal:
         return state if isinstance(state, dict) else None
 
     def write(self, state: dict[str, Any]) -> None:
-        """Replace the journal with ``state`` (atomically).
+        """Replace the journal's content with ``state``, in one write.
 
         :param state: a JSON-ready dict.
         """
-        tmp = self.path.with_name(f'.{self.path.name}.tmp')
-        tmp.write_text(json.dumps(state), encoding='utf-8')
-        os.replace(tmp, self.path)
+        data = json.dumps(state).encode('utf-8')
+        if self._fd is None:
+            self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            self._width = 0
+        self._width = max(self._width, len(data))
+        os.pwrite(self._fd, data.ljust(self._width), 0)
 
     def clear(self) -> None:
         """Remove the journal (no episode open)."""
+        self._close_file()
         self.path.unlink(missing_ok=True)
+
+    def _close_file(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
 
     @property
     def locked(self) -> bool:
@@ -63,7 +78,8 @@ class SessionJournal:
         return self._lock_fd is not None
 
     def release(self) -> None:
-        """Release the lock (safe to call twice)."""
+        """Release the lock (safe to call twice); the journal file stays as it is."""
+        self._close_file()
         if self._lock_fd is not None:
             os.close(self._lock_fd)
             self._lock_fd = None
