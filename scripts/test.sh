@@ -13,7 +13,8 @@ echo "test: ruff"
 
 echo "test: pytest"
 set +e
-.venv/bin/python -m pytest "$@"
+# the 25 slowest tests are listed at the end, so that every CI log shows where the time goes
+.venv/bin/python -m pytest --durations=25 "$@"
 status=$?
 set -e
 if [[ $status -eq 5 ]]; then
