@@ -8,6 +8,9 @@ own env (the budget's render and step limit) and prints one line: the greedy act
 the steps on which the observation did not change (a bump: the agent stays), and the median
 spread max Q - min Q. A collapsed run shows one action, every step a bump, and a spread far
 below the 0.1 a bump costs.
+
+``--plot PNG`` also draws the first greedy episode's path over the observation the network
+sees at the start (the budget's render, enlarged).
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ def main() -> None:
     parser.add_argument('run', type=Path, help='a Grid World run folder')
     parser.add_argument('--budget', default='small', choices=sorted(BUDGETS))
     parser.add_argument('--episodes', type=int, default=5)
+    parser.add_argument('--plot', type=Path, help="draw the first episode's path here (PNG)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     agent, config = load_agent(args.run, load_replay=False)
@@ -37,14 +41,22 @@ def main() -> None:
     actions: collections.Counter[int] = collections.Counter()
     spreads: list[float] = []
     still = 0
+    first_obs: np.ndarray | None = None
+    path: list[tuple[int, int]] = []
+    reached = False
     for episode in range(args.episodes):
-        obs, _ = env.reset(seed=1000 + episode)
+        obs, info = env.reset(seed=1000 + episode)
+        if episode == 0:
+            first_obs, path = obs, [info['position']]
         for _ in range(100):
             q = agent.q_values(obs)  # the agent's own path: uint8 in, scaled by the network
             action = int(q.argmax())
             actions[action] += 1
             spreads.append(float(q.max() - q.min()))
-            nxt, _, terminated, truncated, _ = env.step(action)
+            nxt, _, terminated, truncated, info = env.step(action)
+            if episode == 0:
+                path.append(info['position'])
+                reached = reached or terminated
             still += int(np.array_equal(nxt, obs))
             obs = nxt
             if terminated or truncated:
@@ -54,6 +66,36 @@ def main() -> None:
         f'{args.run}: greedy actions {dict(sorted(actions.items()))}; the agent stayed on '
         f'{still} of {steps} steps; median Q spread {np.median(spreads):.4f}'
     )
+    if args.plot is not None and first_obs is not None:
+        _plot(args.plot, first_obs, path, env.unwrapped.size, reached, args.run)
+
+
+def _plot(
+    out: Path, obs: np.ndarray, path: list[tuple[int, int]], size: int, reached: bool, run: Path
+) -> None:
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    image = obs.transpose(1, 2, 0)
+    cell = image.shape[0] / size
+    fig, ax = plt.subplots(figsize=(4.8, 5.0))
+    ax.imshow(image, interpolation='nearest')
+    ys = [(r + 0.5) * cell - 0.5 for r, _ in path]
+    xs = [(c + 0.5) * cell - 0.5 for _, c in path]
+    ax.plot(xs, ys, color='tab:blue', linewidth=2, marker='o', markersize=3)
+    moves = len(path) - 1
+    ax.set_title(
+        f'{run.name}: greedy path, {moves} moves, '
+        + ('goal reached' if reached else 'goal not reached'),
+        fontsize=9,
+    )
+    ax.set_xticks([])
+    ax.set_yticks([])
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    print(f'wrote {out}')
 
 
 if __name__ == '__main__':
