@@ -60,7 +60,7 @@ def test_tiny_fig5_reports_convergence_per_network(tmp_path):
         f'gridworld10-{p}-s{s}' for p in ('linear', 'bilinear') for s in (0, 1)
     }
     config = json.loads((out / 'runs' / 'gridworld10-linear-s0' / 'config.json').read_text())
-    assert config['obs_shape'][-1] == budget.observation_size('gridworld10') == 20  # 2 px a cell
+    assert config['obs_shape'][-1] == budget.observation_size('gridworld10') == 30  # 3 px a cell
     for run in summary['runs'].values():
         assert run['episodes'] == 12 and run['converged_at'] == 4
     rows = {r['policy']: r for r in summary['rows']}

@@ -77,8 +77,9 @@ class DQNConfig:
     target_update_steps: int | None = None
     """``None`` (the paper): the target network is synced by episodes. An integer: sync it every
     this many environment steps instead, whatever the episodes' lengths (not in the paper; the
-    ``small`` Grid World budget, where a 400-step episode would otherwise hold 400 updates
-    between syncs and a short one 25)."""
+    ``small`` Grid World budget, whose episodes run from 300 steps while exploring to 22 once
+    solved, so that a period of episodes would hold thirteen times more updates early than
+    late)."""
     prioritized: bool = True
     """Prioritized experience replay (paper: yes, Schaul et al.); ``False``: uniform."""
     per_alpha: float = 0.6
