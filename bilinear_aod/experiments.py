@@ -10,8 +10,8 @@ much compute a run gets and how the paper's settings are scaled down to fit:
 - ``small``: what made the committed results on two CPU cores: 32 x 32 images, 1,000 AOD
   episodes, double DQN with Huber loss, model selection on seen scenes; 400 Grid World episodes
   with 8-16 channel streams, three pixels per cell, an update every step, a target sync every
-  500 steps and a step limit of 30 per cell of the side. The whole of Table 1 (18 runs) took about 3.5 h on the shared 2-core
-  machine (``docs/results/``);
+  500 steps and a step limit of 30 per cell of the side. The whole of Table 1 (18 runs) took
+  about 3.5 h on the shared 2-core machine (``docs/results/``);
 - ``paper``: the paper's settings (64 x 64 images, Fig. 3 trunk, batch 64, an update every
   step, MSE with eq. 8's max target, target update every 400 / 100 episodes, 20,000 and
   40,000 Grid World episodes) and our choices where it states none (20,000 AOD episodes,
