@@ -31,41 +31,34 @@ from bilinear_aod.nets import QNetConfig, build_qnet
 
 
 def true_q(env: gridworld.GridWorldEnv, gamma: float) -> tuple[list[tuple[int, int]], np.ndarray]:
-    """``Q*`` by value iteration on the cells that can reach the goal.
+    """``Q*`` by value iteration on the cells that can reach the goal, with the env's own moves
+    and rewards (one step from every free cell, read back from :meth:`GridWorldEnv.step`).
 
     :param env: the world.
     :param gamma: discount.
     :return: the cells and their ``[cells, 4]`` Q-values (actions in the env's order).
     """
-    n = env.size
-    moves = [gridworld._MOVES[d] for d in gridworld.DIRECTIONS]
-    cells = [(r, c) for r in range(n) for c in range(n) if not env.walls[r, c]]
-
-    def step(cell: tuple[int, int], a: int) -> tuple[tuple[int, int], float, bool]:
-        r, c = cell[0] + moves[a][0], cell[1] + moves[a][1]
-        if not (0 <= r < n and 0 <= c < n) or env.walls[r, c]:
-            return cell, -0.1, False
-        return (r, c), (1.0 if (r, c) == env.goal else 0.0), (r, c) == env.goal
-
+    cells = [
+        (int(r), int(c))
+        for r, c in np.argwhere(~env.walls)
+        if (r, c) != env.goal and gridworld.shortest_path_length(env.walls, (r, c), env.goal) > 0
+    ]
+    outcome: dict[tuple[tuple[int, int], int], tuple[tuple[int, int], float, bool]] = {}
+    for cell in cells:
+        for a in range(int(env.action_space.n)):
+            env.reset(options={'start': cell})
+            _, reward, terminated, _, info = env.step(a)
+            outcome[cell, a] = (info['position'], float(reward), bool(terminated))
     value = dict.fromkeys(cells, 0.0)
+
+    def q(cell: tuple[int, int], a: int) -> float:
+        nxt, reward, done = outcome[cell, a]
+        return reward + (0.0 if done else gamma * value[nxt])
+
     for _ in range(1000):
         for cell in cells:
-            if cell != env.goal:
-                value[cell] = max(
-                    rw + (0.0 if done else gamma * value[nxt])
-                    for nxt, rw, done in (step(cell, a) for a in range(4))
-                )
-    reachable = [
-        cell
-        for cell in cells
-        if cell != env.goal and gridworld.shortest_path_length(env.walls, cell, env.goal) > 0
-    ]
-    rows = []
-    for cell in reachable:
-        outcomes = (step(cell, a) for a in range(4))
-        rows.append([rw + (0.0 if done else gamma * value[nxt]) for nxt, rw, done in outcomes])
-    q = np.array(rows, dtype=np.float32)
-    return reachable, q
+            value[cell] = max(q(cell, a) for a in range(4))
+    return cells, np.array([[q(c, a) for a in range(4)] for c in cells], dtype=np.float32)
 
 
 def main() -> None:
@@ -73,7 +66,7 @@ def main() -> None:
     parser.add_argument('--network', choices=('linear', 'bilinear'), default='bilinear')
     parser.add_argument(
         '--agent',
-        default=','.join(str(v) for v in gridworld._AGENT),
+        default=','.join(str(v) for v in gridworld.AGENT_COLOUR),
         help="the agent colour, R,G,B (default: the env's)",
     )
     parser.add_argument('--image-size', type=int, default=30)
@@ -83,16 +76,13 @@ def main() -> None:
     parser.add_argument('--seed', type=int, default=0)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    colour = tuple(int(v) for v in args.agent.split(','))
-    if len(colour) != 3 or not all(0 <= v <= 255 for v in colour):
-        parser.error(f'--agent must be three values in 0..255, got {args.agent!r}')
-    gridworld._AGENT = colour  # the one rendering knob this diagnostic turns
-    env = gridworld.GridWorldEnv(args.size, args.image_size)
+    try:
+        colour = tuple(int(v) for v in args.agent.split(','))
+        env = gridworld.GridWorldEnv(args.size, args.image_size, agent_colour=colour)
+    except ValueError as exc:
+        parser.error(f'--agent {args.agent!r}: {exc}')
     cells, q_star = true_q(env, gamma=0.99)
-    images = []
-    for cell in cells:
-        env._pos = cell
-        images.append(env._obs())
+    images = [env.reset(options={'start': cell})[0] for cell in cells]
     x, y = torch.from_numpy(np.stack(images)), torch.from_numpy(q_star)
     channels = BUDGETS['small'].gridworld_net.channels  # type: ignore[union-attr]
     torch.manual_seed(args.seed)

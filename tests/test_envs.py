@@ -171,6 +171,25 @@ def test_gridworld_rewards():
     assert len(path) - 1 == shortest_path_length(walls, start, goal)
 
 
+def test_gridworld_starts_on_a_chosen_free_cell_and_refuses_walls_and_the_goal():
+    env = make_gridworld_env(10, image_size=20)
+    walls = env.unwrapped.walls
+    free = tuple(int(v) for v in np.argwhere(~walls)[5])
+    obs, info = env.reset(options={'start': free})
+    assert info['position'] == free
+    assert tuple(obs[:, 2 * free[0], 2 * free[1]]) == env.unwrapped.agent_colour
+    wall = tuple(int(v) for v in np.argwhere(walls)[0])
+    with pytest.raises(ValueError, match='is a wall'):
+        env.reset(options={'start': wall})
+    with pytest.raises(ValueError, match='is the goal'):
+        env.reset(options={'start': env.unwrapped.goal})
+    with pytest.raises(ValueError, match='outside'):
+        env.reset(options={'start': (10, 0)})
+    with pytest.raises(ValueError, match='agent_colour'):
+        make_gridworld_env(10, agent_colour=(300, 0, 0))
+    assert env.reset()[1]['position'] == env.unwrapped.start  # no option: the fixed start
+
+
 def test_gridworld_limit_and_pixels():
     env = make_gridworld_env(10, max_steps=4)
     obs, _ = env.reset()
@@ -235,11 +254,17 @@ def test_the_trunk_tells_every_agent_cell_apart(budget, task):
     b = BUDGETS[budget]
     env = make_gridworld_env(int(task.removeprefix('gridworld')), b.observation_size(task), 0)
     env = env.unwrapped
-    env.reset(seed=0)
     obs = []
     for cell in zip(*np.nonzero(~env.walls)):
-        env._pos = (int(cell[0]), int(cell[1]))
-        obs.append(env._obs())
+        if cell != env.goal:
+            obs.append(env.reset(seed=0, options={'start': cell})[0])
+    # the goal (an episode cannot start there): step onto it from the cell above or beside it
+    row, col = env.goal
+    above_free = row > 0 and not env.walls[row - 1, col]
+    env.reset(seed=0, options={'start': (row - 1, col) if above_free else (row, col - 1)})
+    at_goal, _, terminated, _, _ = env.step(3 if above_free else 1)  # down or right
+    assert terminated
+    obs.append(at_goal)
     x = torch.tensor(np.stack(obs), dtype=torch.float32) / 255.0
     torch.manual_seed(0)
     net = build_qnet(b.net_config(task, 'linear'), x.shape[1:], 4)

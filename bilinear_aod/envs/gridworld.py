@@ -36,13 +36,15 @@ import numpy as np
 
 from bilinear_aod.scenes.grid import DIRECTIONS
 
-__all__ = ['GridWorldEnv', 'layout', 'layout_text', 'shortest_path_length']
+__all__ = ['AGENT_COLOUR', 'GridWorldEnv', 'layout', 'layout_text', 'shortest_path_length']
 
 _MOVES = {'left': (0, -1), 'right': (0, 1), 'up': (-1, 0), 'down': (1, 0)}
 _FREE = (200, 200, 200)
 _WALL = (0, 0, 0)
 _GOAL = (40, 190, 60)
 _AGENT = (220, 30, 30)
+AGENT_COLOUR: tuple[int, int, int] = _AGENT
+"""The agent's default colour (RGB)."""
 
 
 def shortest_path_length(walls: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> int:
@@ -127,6 +129,7 @@ class GridWorldEnv(gym.Env[np.ndarray, np.int64]):
         max_steps: int | None = None,
         layout_seed: int = 0,
         render_mode: str | None = None,
+        agent_colour: tuple[int, int, int] = AGENT_COLOUR,
     ) -> None:
         """Create the env.
 
@@ -135,7 +138,16 @@ class GridWorldEnv(gym.Env[np.ndarray, np.int64]):
         :param max_steps: steps per episode (default ``10 * size``).
         :param layout_seed: seed of the fixed layout.
         :param render_mode: ``'rgb_array'`` or ``None``.
+        :param agent_colour: RGB of the agent's cell (for render studies such as
+            ``scripts/gridworld_fit_q.py``; every budget uses the default).
+        :raises ValueError: for an image smaller than the grid, an unknown render mode or a
+            colour that is not three values in 0..255.
         """
+        colour = tuple(int(v) for v in agent_colour)
+        if len(colour) != 3 or not all(0 <= v <= 255 for v in colour):
+            raise ValueError(f'agent_colour must be three values in 0..255, got {agent_colour!r}')
+        self.agent_colour = colour
+        """RGB of the agent's cell."""
         if image_size < size:
             raise ValueError(f'image_size {image_size} is smaller than the grid ({size})')
         if render_mode not in (None, 'rgb_array'):
@@ -157,7 +169,7 @@ class GridWorldEnv(gym.Env[np.ndarray, np.int64]):
 
     def _image(self) -> np.ndarray:
         cells = self._base.copy()
-        cells[self._pos] = _AGENT
+        cells[self._pos] = self.agent_colour
         return cv2.resize(
             cells, (self.image_size, self.image_size), interpolation=cv2.INTER_NEAREST
         )
@@ -171,14 +183,25 @@ class GridWorldEnv(gym.Env[np.ndarray, np.int64]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Put the agent on the start cell.
+        """Put the agent on the start cell, or on ``options['start']``.
 
         :param seed: reseeds the env's generator (the env itself is deterministic).
-        :param options: unused.
+        :param options: ``{'start': (row, col)}`` starts the episode on that free cell
+            instead (for diagnostics and tests: the paper's agent always starts on ``S``).
         :return: observation and info.
+        :raises ValueError: for a start outside the grid, on a wall or on the goal.
         """
         super().reset(seed=seed)
-        self._pos = self.start
+        start = self.start
+        if options and options.get('start') is not None:
+            row, col = (int(v) for v in options['start'])
+            if not (0 <= row < self.size and 0 <= col < self.size):
+                raise ValueError(f'start {(row, col)} is outside the {self.size}x{self.size} grid')
+            if self.walls[row, col] or (row, col) == self.goal:
+                what = 'a wall' if self.walls[row, col] else 'the goal'
+                raise ValueError(f'start {(row, col)} is {what}; pick a free cell')
+            start = (row, col)
+        self._pos = start
         self._steps = 0
         return self._obs(), self._info()
 

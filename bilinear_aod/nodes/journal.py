@@ -4,8 +4,9 @@ A policy writes the episode it is running to a small JSON file, at every step, a
 when the episode closes. The file is rewritten in place, one ``pwrite`` of the whole JSON text
 padded with spaces to the longest text written so far, so that a process killed at any moment
 leaves either the old or the new state and never a mix (JSON allows trailing whitespace). A
-temporary file and a rename per step cost about 0.5 ms on this ext4, a fifth of the graph's
-step; the in-place write about 0.013 ms. The file is locked (``flock`` on a ``.lock``
+temporary file and a rename cost about 0.58 ms on the development machine's ext4 and the
+in-place write 0.013 ms (2,000 writes each, on a loaded machine); a replay's throughput did
+not move measurably with it there. The file is locked (``flock`` on a ``.lock``
 beside it) for the life of the process, so that two live policies never share one journal; a
 policy that finds a journal left behind by a dead session (``kill -9``) closes that episode
 with ``ABORTED`` before its own first one.
