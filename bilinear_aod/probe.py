@@ -42,7 +42,7 @@ speed.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 import math
@@ -690,6 +690,9 @@ def run_probe(
     variant: str = 'map',
     config: ProbeConfig = ProbeConfig(),
     progress: bool = False,
+    *,
+    scene_ids: Mapping[str, Sequence[str]] | None = None,
+    start_stride: int = 1,
 ) -> ProbeResult:
     """Train the probe on the seen scenes and score it greedily on seen and unseen.
 
@@ -697,6 +700,10 @@ def run_probe(
     :param variant: ``map`` or ``mop1``.
     :param config: probe settings.
     :param progress: show progress bars.
+    :param scene_ids: score only these scenes of a split (``{'seen': [...], 'unseen': [...]}``;
+        a split left out: all of its scenes). Training always uses every seen scene.
+    :param start_stride: score from every ``start_stride``-th start view (1: all), so that the
+        probe is scored on the same episodes as a network evaluated with the same subset.
     :return: the result.
     :raises ValueError: for an unsupported variant, or a dataset without seen or unseen
         scenes.
@@ -716,8 +723,17 @@ def run_probe(
     trained = train_probe(samples, config, progress=progress)
     policy = ProbePolicy(trained.net)
     with _torch_threads(config.threads):
-        seen = evaluate(seen_env, policy, split='seen', progress=progress)
-        unseen = evaluate(unseen_env, policy, split='unseen', progress=progress)
+        seen, unseen = (
+            evaluate(
+                env,
+                policy,
+                split=split,
+                progress=progress,
+                scene_ids=(scene_ids or {}).get(split),
+                start_stride=start_stride,
+            )
+            for split, env in (('seen', seen_env), ('unseen', unseen_env))
+        )
     return ProbeResult(
         variant=variant,
         config=config,

@@ -49,6 +49,9 @@ PAPER_TABLE1: dict[tuple[str, str], tuple[float, float, float, float]] = {
 """The paper's Table 1 on T-LESS: SR seen, APL seen, SR unseen, APL unseen."""
 
 
+_BOOT_CHUNK = 4_000_000
+
+
 def bootstrap_ci(
     groups: Sequence[np.ndarray], n_boot: int = 2000, seed: int = 0, level: float = 0.95
 ) -> tuple[float, float, float]:
@@ -69,13 +72,20 @@ def bootstrap_ci(
     point = float(np.mean([g.mean() for g in groups]))
     rng = np.random.default_rng(seed)
     k = len(groups)
-    stats = np.empty(n_boot)
     picks = rng.integers(k, size=(n_boot, k))
-    for b in range(n_boot):
-        means = [
-            groups[i][rng.integers(groups[i].size, size=groups[i].size)].mean() for i in picks[b]
-        ]
-        stats[b] = np.mean(means)
+    # every draw of group g in every resample at once, in chunks of about 4 M indices
+    group_means = np.empty((n_boot, k))
+    for g, values in enumerate(groups):
+        where = picks == g
+        drawn = np.empty(int(where.sum()))
+        rows = max(1, _BOOT_CHUNK // values.size)
+        for start in range(0, drawn.size, rows):
+            n = min(rows, drawn.size - start)
+            drawn[start : start + n] = values[
+                rng.integers(values.size, size=(n, values.size))
+            ].mean(axis=1)
+        group_means[where] = drawn
+    stats = group_means.mean(axis=1)
     alpha = (1 - level) / 2
     return point, float(np.quantile(stats, alpha)), float(np.quantile(stats, 1 - alpha))
 
@@ -246,6 +256,9 @@ def _probe(variant: str, dataset: Dataset, budget: Budget, folder: Path) -> dict
         dataset,
         name,
         ProbeConfig(image_size=budget.image_size, epochs=budget.probe_epochs),
+        # scored on the episodes the networks and the baselines are scored on
+        scene_ids={s: _scene_subset(dataset, s, budget.eval_scenes) for s in ('seen', 'unseen')},
+        start_stride=budget.eval_stride,
     )
     out = {
         split: {

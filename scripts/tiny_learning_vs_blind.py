@@ -12,6 +12,7 @@ It prints one line per split. ``tests/test_learning_aod.py`` quotes what it meas
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 import tempfile
 import time
@@ -38,10 +39,21 @@ def main() -> None:
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--network', choices=('linear', 'bilinear'), default='bilinear')
     parser.add_argument('--no-augment', action='store_true')
+    parser.add_argument(
+        '--scenes', type=int, default=None, help='scenes in the set (default: the tiny set, 3)'
+    )
+    parser.add_argument('--seen', type=int, default=None, help='of which seen (default 2)')
     args = parser.parse_args()
+    synth = TINY_SYNTH
+    if args.scenes is not None or args.seen is not None:
+        synth = dataclasses.replace(
+            TINY_SYNTH,
+            n_scenes=args.scenes or TINY_SYNTH.n_scenes,
+            n_seen=args.seen or TINY_SYNTH.n_seen,
+        )
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
-        root = generate_dataset(Path(tmp) / 'synth', TINY_SYNTH, jobs=1, progress=False)
+        root = generate_dataset(Path(tmp) / 'synth', synth, jobs=1, progress=False)
         ds = load_dataset(root)
 
         def env_of(scenes: list) -> AODEnv:

@@ -98,17 +98,21 @@ def test_joining_a_cluster_that_is_not_there_is_a_clear_error(tmp_path: Path) ->
 
 
 @pytest.mark.slow
-def test_tiny_table1_is_the_same_under_ray_and_locally(tmp_path: Path) -> None:
-    from bilinear_aod.experiments import BUDGETS
+def test_tiny_table1_is_the_same_under_ray_and_locally(tmp_path: Path, synth_root: Path) -> None:
+    from bilinear_aod.experiments import BUDGETS, with_budget_overrides
     from bilinear_aod.reproduce import reproduce_table1
 
+    # The tiny budget on the session's tiny set (not a fresh one per call) and with fewer
+    # episodes: what is compared is where the runs execute, not what they learn.
+    budget = with_budget_overrides(BUDGETS['tiny'], data_scenes=None, aod_episodes=40)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # what each Ray task uses with one CPU
     try:
         tables = {
             name: reproduce_table1(
-                BUDGETS['tiny'],
+                budget,
                 tmp_path / name,
+                data=synth_root,
                 variants=('map',),
                 policies=('bilinear',),
                 seeds=(0, 1),
@@ -130,3 +134,4 @@ def test_tiny_table1_is_the_same_under_ray_and_locally(tmp_path: Path) -> None:
         b = json.loads((tmp_path / 'ray' / 'runs' / name / 'result.json').read_text())
         assert a['seen'] == b['seen'] and a['unseen'] == b['unseen']
         assert (tmp_path / 'ray' / 'runs' / name / 'checkpoint.pt').is_file()
+        assert a['episodes'] == b['episodes'] == 40

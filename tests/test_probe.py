@@ -319,6 +319,20 @@ def test_run_probe_end_to_end(synth_root: Path) -> None:
     assert d['seen']['episodes'] == result.seen.n
     assert d['privileged_found_flags'] is False
     json.dumps(d)
+    # scored on a subset of the episodes, as reproduce scores the networks: the same training
+    ds = load_dataset(synth_root)
+    unseen_id = ds.splits['unseen'][0]
+    subset = run_probe(
+        ds,
+        'map',
+        replace(SMALL, epochs=2),
+        scene_ids={'seen': ds.splits['seen'][:1]},
+        start_stride=4,
+    )
+    assert subset.steps == result.steps
+    assert {e.scene_id for e in subset.seen.episodes} == {ds.splits['seen'][0]}
+    n_unseen = len([e for e in result.unseen.episodes if e.scene_id == unseen_id])
+    assert subset.unseen.n == len(range(0, n_unseen, 4))
 
 
 @pytest.mark.parametrize(

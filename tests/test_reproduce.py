@@ -28,6 +28,30 @@ def test_bootstrap_interval_covers_the_mean_and_shrinks_with_data():
     assert constant == (1.0, 1.0, 1.0)
 
 
+def _naive_two_level_bootstrap(groups, n_boot, rng):
+    stats = []
+    for _ in range(n_boot):
+        drawn = [groups[i] for i in rng.integers(len(groups), size=len(groups))]
+        stats.append(np.mean([g[rng.integers(g.size, size=g.size)].mean() for g in drawn]))
+    return np.quantile(stats, 0.025), np.quantile(stats, 0.975)
+
+
+def test_bootstrap_matches_a_plain_loop_of_the_same_resampling(monkeypatch):
+    # groups of different sizes and means, so that both levels of resampling matter
+    rng = np.random.default_rng(1)
+    groups = [rng.random(n) < p for n, p in ((40, 0.3), (25, 0.6), (60, 0.5))]
+    mean, lo, hi = bootstrap_ci(groups, n_boot=4000)
+    ref_lo, ref_hi = _naive_two_level_bootstrap(
+        [g.astype(float) for g in groups], 4000, np.random.default_rng(2)
+    )
+    assert mean == pytest.approx(np.mean([g.mean() for g in groups]))
+    assert lo == pytest.approx(ref_lo, abs=0.02) and hi == pytest.approx(ref_hi, abs=0.02)
+    # drawn in chunks of a few rows: the same distribution
+    monkeypatch.setattr('bilinear_aod.reproduce._BOOT_CHUNK', 100)
+    _, lo_c, hi_c = bootstrap_ci(groups, n_boot=4000)
+    assert lo_c == pytest.approx(lo, abs=0.02) and hi_c == pytest.approx(hi, abs=0.02)
+
+
 def test_smoothing_uses_partial_windows():
     out = _smooth(np.array([1.0, 0.0, 1.0, 1.0]), 2)
     assert out.tolist() == [1.0, 0.5, 0.5, 1.0]
@@ -96,7 +120,11 @@ def test_fig5_of_one_network_reports_the_finished_runs_of_the_other(tmp_path):
 
 
 @pytest.mark.slow
-def test_tiny_table1_end_to_end(tmp_path, capsys):
+def test_tiny_table1_end_to_end(tmp_path, monkeypatch):
+    # The tiny budget through the CLI, its fresh data set included, with fewer episodes a run:
+    # what is checked is the table, the report, the plots and the cache, not what is learned.
+    tiny = with_budget_overrides(BUDGETS['tiny'], aod_episodes=40)
+    monkeypatch.setitem(BUDGETS, 'tiny', tiny)
     out = tmp_path / 'table1'
     args = [
         'reproduce',
@@ -109,7 +137,7 @@ def test_tiny_table1_end_to_end(tmp_path, capsys):
         'map',
         'mop2',
         '--threads',
-        '2',
+        '1',  # the tiny networks' convolutions are faster on one thread than on two
     ]
     assert main(args) == 0
     table = json.loads((out / 'table1.json').read_text())
@@ -129,6 +157,10 @@ def test_tiny_table1_end_to_end(tmp_path, capsys):
         assert row['seeds'] == (3 if row['policy'] in ('linear', 'bilinear') else 1), row
     runs = sorted(p.name for p in (out / 'runs').iterdir())
     assert len(runs) == 12
+    assert table['budget']['aod_episodes'] == 40
+    assert all(
+        json.loads((out / 'runs' / r / 'result.json').read_text())['episodes'] == 40 for r in runs
+    )
     report = (out / 'report.md').read_text()
     assert 'MAP-bilinear' in report and 'MOP2-linear' in report and 'seeds [0, 1, 2]' in report
     assert 'MAP-best blind (' in report and 'MOP2-vision probe' in report
