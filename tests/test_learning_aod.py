@@ -21,6 +21,10 @@ mirror augmentation, trained on the two seen scenes):
 - after 500 episodes (1.7 min) the learner scores 20.4 % seen and 0.0 % unseen;
 - after 1,500 episodes (6 min) it scores 71.6 % seen and 12.0 % unseen (15 of 125). Against
   random's 8 of 125 that difference is not significant.
+More seen scenes do not bring it within CI either: the same script on a 12-scene version of
+the tiny set (``--scenes 12 --seen 10 --episodes 2000``, 10 min on one core of the same machine)
+scored 60.4 % seen and 20.0 % unseen (250 episodes), below the best blind baseline there
+(sweep, 38.8 % unseen; open-loop 80.6 % seen) and above random (10.8 %).
 A test of "learned beats the best blind baseline and random on unseen scenes" therefore needs
 a larger set and a longer run than CI has.
 """
