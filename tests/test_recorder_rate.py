@@ -44,6 +44,12 @@ def test_the_recorder_keeps_every_image_at_a_thousand_a_second(tmp_path: Path) -
         with dds.Bus('rate_publisher', domain_id=graph.domain_id) as bus:
             pub = bus.publisher('image')
             assert pub.wait_for_subscribers(1, 60), recorder.log()
+            # and the recorder's reader has matched this writer: a sample written before that
+            # is not delivered to a volatile reader, yet counts as acknowledged
+            deadline = time.monotonic() + 60
+            while '/aod/image: 1 publisher matched' not in recorder.log():
+                assert time.monotonic() < deadline, recorder.log()
+                time.sleep(0.02)
             t0 = time.monotonic()
             for i, payload in enumerate(payloads):
                 delay = t0 + i / RATE_HZ - time.monotonic()

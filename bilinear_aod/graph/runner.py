@@ -28,6 +28,8 @@ from bilinear_aod.nodes.params import build_params, load_params_file, parse_assi
 __all__ = ['NodeRun', 'node_class', 'node_params', 'run_node']
 
 _FLUSH_S = 3.0
+_MATCH_CHECK_S = 0.05
+"""Seconds between two checks of the subscriptions' match counts (:meth:`NodeRun.log_matches`)."""
 
 
 def node_class(kind: str) -> type[NodeLogic]:
@@ -93,6 +95,8 @@ class NodeRun:
         self.publishers: dict[str, Publisher] = {}
         self.subscriptions: dict[str, Subscription] = {}
         self._losses: dict[tuple[str, str], int] = {}
+        self._publishers_seen: dict[str, int] = {}
+        self._match_check_at = 0.0
         ports = Ports(
             publish=self._publish,
             log=self.log,
@@ -142,6 +146,25 @@ class NodeRun:
                     self._losses[(topic, kind)] = total
                     self.node.on_transport_loss(topic, kind, new)
 
+    def log_matches(self) -> None:
+        """Log each change in the number of remote publishers a subscription is matched with
+        (at most every :data:`_MATCH_CHECK_S`), e.g. ``/aod/image: 1 publisher matched``.
+
+        What a publisher sees (its writer matched this reader) can come before this reader
+        matches the writer; a sample written in between is not delivered to a volatile reader.
+        This line is this side's word that the link is up both ways.
+        """
+        now = time.monotonic()
+        if now < self._match_check_at:
+            return
+        self._match_check_at = now + _MATCH_CHECK_S
+        for topic, sub in self.subscriptions.items():
+            count = sub.matched() - (topic in self.publishers)
+            if count != self._publishers_seen.get(topic, 0):
+                self._publishers_seen[topic] = count
+                plural = '' if count == 1 else 's'
+                self.log.info(f'{sub.topic}: {count} publisher{plural} matched')
+
     def stop(self) -> None:
         """Make :meth:`spin` return (thread- and signal-safe)."""
         self._stop.set()
@@ -157,6 +180,7 @@ class NodeRun:
             node.flush()
             node.tick()
             self.report_losses()
+            self.log_matches()
             if self.wiring.done:
                 break
 
