@@ -1,7 +1,8 @@
 """Training throughput: DQN updates per second at batch 64, ours against Stable-Baselines3.
 
 Both sides fill their replay buffer with the same transitions of the AOD env (random actions,
-64x64x3, 16 actions) and then run gradient updates only, so the env is not in the figure.
+64x64x3, 16 actions; 32x32 at the tiny scale, a smoke run) and then run gradient updates
+only, so the env is not in the figure.
 Both use the same network: SB3's ``DQN`` gets a ``QNetwork`` whose ``forward`` is our
 :class:`~bilinear_aod.nets.DuelingQNet` on the ``uint8`` batch (no SB3 feature extractor, no
 extra layer). The algorithm is set alike: Huber loss, gradient norm clipped at 10 (SB3's
@@ -29,10 +30,12 @@ COMMAND = 'bilinear-aod bench --only training'
 GRAD_CLIP = 10.0  # SB3 DQN's max_grad_norm default
 
 
-def _transitions(data: Path, n: int) -> list[tuple[np.ndarray, int, float, np.ndarray, bool]]:
+def _transitions(
+    data: Path, n: int, side_px: int
+) -> list[tuple[np.ndarray, int, float, np.ndarray, bool]]:
     from bilinear_aod.envs import make_aod_env
 
-    env = make_aod_env(data, split='all', image_size=64, seed=0)
+    env = make_aod_env(data, split='all', image_size=side_px, seed=0)
     rng = np.random.default_rng(0)
     out = []
     obs, _ = env.reset(seed=0)
@@ -105,9 +108,10 @@ def run(scale: Scale, cache: Path) -> list[Row]:
 
     n = pick(scale, 96, 500, 2000)
     dataset = synth_dataset(cache, pick(scale, 1, 2, 2))
-    data = _transitions(dataset, n)
-    env = make_aod_env(dataset, split='all', image_size=64, seed=0)
-    shape, n_actions = (3, 64, 64), int(env.action_space.n)
+    side_px = pick(scale, 32, 64, 64)  # tiny: a smoke run; the figures are quick's and full's
+    data = _transitions(dataset, n, side_px)
+    env = make_aod_env(dataset, split='all', image_size=side_px, seed=0)
+    shape, n_actions = (3, side_px, side_px), int(env.action_space.n)
     cases: dict[str, Any] = {}
     flops: dict[str, int] = {}
     for kind in ('linear', 'bilinear'):

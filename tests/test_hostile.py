@@ -233,7 +233,9 @@ def _accounted(log: str, kind: str) -> int:
     return n
 
 
-@pytest.mark.parametrize('rounds', [1, pytest.param(10, marks=pytest.mark.slow)])
+# Three rounds soak the graph: later rounds meet nodes that have already counted, rate-limited
+# and held earlier ones (ten took 166 s of a 2-core machine and found nothing that three miss).
+@pytest.mark.parametrize('rounds', [1, pytest.param(3, marks=pytest.mark.slow)])
 def test_hostile_messages_alter_no_episode_and_are_each_logged_and_counted(
     launcher: GraphLauncher, synth_root: Path, tmp_path: Path, rounds: int
 ) -> None:
