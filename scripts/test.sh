@@ -11,10 +11,18 @@ echo "test: ruff"
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 
-echo "test: pytest"
+# One pytest-xdist worker per core, at most 4 (each holds torch and spawns node processes);
+# a test file stays on one worker (its module fixtures are built once). Each worker draws its
+# DDS domains from its own slice (tests/conftest.py). TEST_WORKERS=0 runs in this process.
+workers="${TEST_WORKERS:-$(nproc)}"
+((workers > 4)) && workers=4
+parallel=()
+((workers > 1)) && parallel=(-n "$workers" --dist loadfile)
+
+echo "test: pytest (${workers} workers)"
 set +e
 # the 25 slowest tests are listed at the end, so that every CI log shows where the time goes
-.venv/bin/python -m pytest --durations=25 "$@"
+.venv/bin/python -m pytest "${parallel[@]}" --durations=25 "$@"
 status=$?
 set -e
 if [[ $status -eq 5 ]]; then

@@ -54,9 +54,19 @@ def tless_scene(
 
 def private_domain() -> int:
     """A random DDS domain in 1..200, so that concurrent test runs do not see each other's
-    graphs (``ROS_DOMAIN_ID`` when set)."""
+    graphs (``ROS_DOMAIN_ID`` when set). Under pytest-xdist each worker draws from its own
+    slice of that range, so that the workers of one run never share a domain."""
     env = os.environ.get('ROS_DOMAIN_ID', '').strip()
-    return int(env) if env else random.SystemRandom().randint(1, 200)
+    if env:
+        return int(env)
+    low, high = 1, 200
+    worker = os.environ.get('PYTEST_XDIST_WORKER', '')  # gw0, gw1, ...
+    workers = int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1') or 1)
+    if worker.startswith('gw') and workers > 1:
+        size = (high - low + 1) // workers
+        low += int(worker[2:]) * size
+        high = low + size - 1
+    return random.SystemRandom().randint(low, high)
 
 
 @pytest.fixture
