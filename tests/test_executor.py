@@ -104,7 +104,7 @@ def test_tiny_table1_is_the_same_under_ray_and_locally(tmp_path: Path, synth_roo
 
     # The tiny budget on the session's tiny set (not a fresh one per call) and with fewer
     # episodes: what is compared is where the runs execute, not what they learn.
-    budget = with_budget_overrides(BUDGETS['tiny'], data_scenes=None, aod_episodes=40)
+    budget = with_budget_overrides(BUDGETS['tiny'], data_scenes=None, aod_episodes=20)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # what each Ray task uses with one CPU
     try:
@@ -134,4 +134,4 @@ def test_tiny_table1_is_the_same_under_ray_and_locally(tmp_path: Path, synth_roo
         b = json.loads((tmp_path / 'ray' / 'runs' / name / 'result.json').read_text())
         assert a['seen'] == b['seen'] and a['unseen'] == b['unseen']
         assert (tmp_path / 'ray' / 'runs' / name / 'checkpoint.pt').is_file()
-        assert a['episodes'] == b['episodes'] == 40
+        assert a['episodes'] == b['episodes'] == 20

@@ -114,7 +114,9 @@ def test_a_view_request_from_fastdds_is_served(launcher: GraphLauncher, synth_ro
                 launcher.domain_id, scene=scene_id, index=42, episode='ep-fastdds', step=3, count=3
             )
             try:
-                deadline = time.monotonic() + 30
+                # a served request is answered in milliseconds; a round that is not served
+                # lost its requests to discovery, and the next round's new participant retries
+                deadline = time.monotonic() + 8
                 while not (got['image'] and got['viewpoint']) and time.monotonic() < deadline:
                     bus.spin_once(0.5)
                 pub.wait_for('done', timeout=30)

@@ -123,7 +123,7 @@ def test_fig5_of_one_network_reports_the_finished_runs_of_the_other(tmp_path):
 def test_tiny_table1_end_to_end(tmp_path, monkeypatch):
     # The tiny budget through the CLI, its fresh data set included, with fewer episodes a run:
     # what is checked is the table, the report, the plots and the cache, not what is learned.
-    tiny = with_budget_overrides(BUDGETS['tiny'], aod_episodes=40)
+    tiny = with_budget_overrides(BUDGETS['tiny'], aod_episodes=20)
     monkeypatch.setitem(BUDGETS, 'tiny', tiny)
     out = tmp_path / 'table1'
     args = [
@@ -157,9 +157,9 @@ def test_tiny_table1_end_to_end(tmp_path, monkeypatch):
         assert row['seeds'] == (3 if row['policy'] in ('linear', 'bilinear') else 1), row
     runs = sorted(p.name for p in (out / 'runs').iterdir())
     assert len(runs) == 12
-    assert table['budget']['aod_episodes'] == 40
+    assert table['budget']['aod_episodes'] == 20
     assert all(
-        json.loads((out / 'runs' / r / 'result.json').read_text())['episodes'] == 40 for r in runs
+        json.loads((out / 'runs' / r / 'result.json').read_text())['episodes'] == 20 for r in runs
     )
     report = (out / 'report.md').read_text()
     assert 'MAP-bilinear' in report and 'MOP2-linear' in report and 'seeds [0, 1, 2]' in report
