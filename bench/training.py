@@ -30,12 +30,7 @@ COMMAND = 'bilinear-aod bench --only training'
 GRAD_CLIP = 10.0  # SB3 DQN's max_grad_norm default
 
 
-def _transitions(
-    data: Path, n: int, side_px: int
-) -> list[tuple[np.ndarray, int, float, np.ndarray, bool]]:
-    from bilinear_aod.envs import make_aod_env
-
-    env = make_aod_env(data, split='all', image_size=side_px, seed=0)
+def _transitions(env: Any, n: int) -> list[tuple[np.ndarray, int, float, np.ndarray, bool]]:
     rng = np.random.default_rng(0)
     out = []
     obs, _ = env.reset(seed=0)
@@ -44,7 +39,6 @@ def _transitions(
         next_obs, reward, terminated, truncated, _ = env.step(action)
         out.append((obs, action, float(reward), next_obs, bool(terminated or truncated)))
         obs = env.reset()[0] if terminated or truncated else next_obs
-    env.close()
     return out
 
 
@@ -109,8 +103,8 @@ def run(scale: Scale, cache: Path) -> list[Row]:
     n = pick(scale, 96, 500, 2000)
     dataset = synth_dataset(cache, pick(scale, 1, 2, 2))
     side_px = pick(scale, 32, 64, 64)  # tiny: a smoke run; the figures are quick's and full's
-    data = _transitions(dataset, n, side_px)
     env = make_aod_env(dataset, split='all', image_size=side_px, seed=0)
+    data = _transitions(env, n)
     shape, n_actions = (3, side_px, side_px), int(env.action_space.n)
     cases: dict[str, Any] = {}
     flops: dict[str, int] = {}

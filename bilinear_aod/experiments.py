@@ -319,8 +319,15 @@ def env_factory(task: str, data: Any, image_size: int, **options: Any) -> Callab
 def with_budget_overrides(budget: Budget, **changes: Any) -> Budget:
     """A copy of a budget with some fields changed (e.g. fewer seeds).
 
+    Its :attr:`Budget.notes` (the sentence every report prints) gains the changes, so that a
+    report never states the original settings for a changed budget; ``notes`` given among the
+    changes replaces it instead.
+
     :param budget: the budget.
     :param changes: fields to change.
     :return: the new budget.
     """
+    if changes and 'notes' not in changes:
+        changed = ', '.join(f'{k}={v!r}' for k, v in sorted(changes.items()))
+        changes['notes'] = f'{budget.notes}; changed: {changed}'
     return replace(budget, **changes)

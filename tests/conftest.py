@@ -63,7 +63,7 @@ def private_domain() -> int:
     worker = os.environ.get('PYTEST_XDIST_WORKER', '')  # gw0, gw1, ...
     workers = int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1') or 1)
     if worker.startswith('gw') and workers > 1:
-        size = (high - low + 1) // workers
+        size = max(1, (high - low + 1) // workers)
         low += int(worker[2:]) * size
         high = low + size - 1
     return random.SystemRandom().randint(low, high)

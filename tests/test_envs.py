@@ -174,7 +174,11 @@ def test_gridworld_rewards():
 def test_gridworld_starts_on_a_chosen_free_cell_and_refuses_walls_and_the_goal():
     env = make_gridworld_env(10, image_size=20)
     walls = env.unwrapped.walls
-    free = tuple(int(v) for v in np.argwhere(~walls)[5])
+    free = next(
+        c
+        for c in (tuple(int(v) for v in rc) for rc in np.argwhere(~walls)[5:])
+        if c != env.unwrapped.goal
+    )
     obs, info = env.reset(options={'start': free})
     assert info['position'] == free
     assert tuple(obs[:, 2 * free[0], 2 * free[1]]) == env.unwrapped.agent_colour

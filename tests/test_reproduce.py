@@ -164,6 +164,7 @@ def test_tiny_table1_end_to_end(tmp_path, monkeypatch):
     report = (out / 'report.md').read_text()
     assert 'MAP-bilinear' in report and 'MOP2-linear' in report and 'seeds [0, 1, 2]' in report
     assert 'MAP-best blind (' in report and 'MOP2-vision probe' in report
+    assert 'changed: aod_episodes=20' in report  # the report states the settings that ran
     assert (out / 'table1.png').stat().st_size > 10_000
     # A second call reuses every cached run and gives the same table.
     assert main(args) == 0
