@@ -277,3 +277,47 @@ def test_the_trunk_tells_every_agent_cell_apart(budget, task):
     dist = torch.cdist(maps, maps)
     dist.fill_diagonal_(float('inf'))
     assert float(dist.min()) > 1e-4 * float(maps.norm(dim=1).mean())
+
+
+class _CountingGreedy:
+    """Q-values that depend on the observation, and how many forward passes were made."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        self.calls += 1
+        return np.random.default_rng(int(obs.sum())).permutation(16).astype(np.float32)
+
+
+def test_a_prepared_decision_is_used_once_and_only_for_its_observation():
+    from bilinear_aod.envs.baselines import EpsilonPolicy, QPolicy
+
+    greedy = _CountingGreedy()
+    policy = QPolicy(greedy, 'q')
+    a, b = np.zeros((3, 4, 4), np.uint8), np.ones((3, 4, 4), np.uint8)
+    want_a = int(np.argmax(greedy.q_values(a)))
+    greedy.calls = 0
+    policy.prepare(a)
+    assert greedy.calls == 1
+    assert policy.act(a, {}) == want_a and greedy.calls == 1  # the prepared Q-values
+    np.testing.assert_array_equal(policy.last_q, greedy.q_values(a))
+    greedy.calls = 0
+    assert policy.act(a, {}) == want_a and greedy.calls == 1  # used once only
+    policy.prepare(a)
+    policy.act(a.copy(), {})  # an equal array that is not the prepared one: computed
+    assert greedy.calls == 3
+    policy.prepare(b)
+    policy.reset(0)  # a new episode forgets it
+    policy.act(b, {})
+    assert greedy.calls == 5
+    # epsilon noise draws the same numbers with and without a prepared decision
+    noisy = [EpsilonPolicy(QPolicy(_CountingGreedy()), 0.5, 16) for _ in range(2)]
+    acts: list[list[int]] = [[], []]
+    for i, p in enumerate(noisy):
+        p.reset(7)
+        for obs in [a, b] * 10:
+            if i:
+                p.prepare(obs)
+            acts[i].append(p.act(obs, {}))
+    assert acts[0] == acts[1] and len(set(acts[0])) > 2

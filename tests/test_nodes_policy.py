@@ -114,18 +114,28 @@ def test_the_policy_sees_exactly_the_env_observations(
     rec.close()
     graph_obs = list(greedy.seen)
     greedy.seen.clear()
-    env_obs = []
+    env_obs, acted = [], 0
     for res in policy.results:
         obs, info = env.reset(options={'scene_id': res.scene_id, 'start_view': res.start_view})
+        views = []
         for action in res.actions:
-            env_obs.append(obs)
+            views.append(obs)
             obs, *_ = env.step(action)
-    assert len(graph_obs) == len(env_obs) > 6
-    for a, b in zip(graph_obs, env_obs):
-        np.testing.assert_array_equal(a, b)
+        env_obs.append((views, obs))  # the views acted on, and the last one
+        acted += len(views)
+    assert acted > 6
+    # MAP: the decision on a view is prepared while the detector works on it, so the last
+    # view of an episode (whose detection ends it) is seen too; MOP2's observation needs the
+    # detection's boxes and is built only once it is here
+    prepared = variant == 'map'
+    assert len(graph_obs) == acted + (len(env_obs) if prepared else 0)
+    seen = iter(graph_obs)
+    for views, last in env_obs:
+        for want in views + ([last] if prepared else []):
+            np.testing.assert_array_equal(next(seen), want)
     episodes = list(iter_episodes(tmp_path / 'bag', images=False))
     q = [nv.q_values for ep in episodes for nv in ep.next_views]
-    assert len(q) == len(env_obs) and all(len(v) == env.action_space.n for v in q)
+    assert len(q) == acted and all(len(v) == env.action_space.n for v in q)
 
 
 def test_epsilon_noise_changes_actions_and_the_recorded_name(

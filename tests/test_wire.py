@@ -35,9 +35,11 @@ from bilinear_aod.interfaces import (
     UnknownTopicError,
     WireError,
     codec,
+    messages,
     rihs01,
     typestore,
 )
+from bilinear_aod.interfaces import topic as topic_spec
 
 EXPECTED_TYPES = {
     'builtin_interfaces/msg/Time': 'builtin_interfaces::msg::dds_::Time_',
@@ -419,6 +421,42 @@ def test_same_process_buses_exchange_images(bus: dds.Bus) -> None:
         while not got and time.monotonic() < deadline:
             other.spin_once(1.0)
         assert codec.messages_equal(got[0], image, IMAGE)
+    finally:
+        other.close()
+
+
+def test_an_ignore_local_reader_skips_its_own_bus_and_its_match_counts(bus: dds.Bus) -> None:
+    other = dds.Bus('other', domain_id=bus.domain_id, discovery_range='LOCALHOST')
+    try:
+        own: list[Any] = []
+        everyone: list[Any] = []
+        from_other: list[Any] = []
+        mine = bus.subscribe('episode', own.append, ignore_local=True)
+        plain = bus.subscribe('viewpoint', everyone.append)
+        pub = bus.publisher('episode')
+        vp_pub = bus.publisher('viewpoint')
+        other.subscribe('episode', from_other.append)
+        other_pub = other.publisher('episode')
+        assert pub.wait_for_subscribers(1, 10) and mine.wait_for_publishers(1, 10)
+        assert plain.wait_for_publishers(1, 10)
+        time.sleep(0.3)  # let a wrong local match show itself, if Cyclone made one
+        # the own writer is not matched: one reader (the other bus's), one writer (its)
+        assert pub.matched() == 1 and mine.matched() == 1
+        assert plain.matched() == 1 and vp_pub.matched() == 1  # a plain reader has its own
+        event = samples.example_message(messages.EPISODE_EVENT, seed=1)
+        pub.publish(event)
+        other_pub.publish(samples.example_message(messages.EPISODE_EVENT, seed=2))
+        vp_pub.publish(samples.example_message(topic_spec('viewpoint').typename, seed=3))
+        deadline = time.monotonic() + 10
+        while (not own or not everyone or not from_other) and time.monotonic() < deadline:
+            bus.spin_once(0.2)
+            other.spin_once(0.0)
+        bus.spin_once(0.3)  # and nothing more comes
+        assert [m.episode_id for m in own] == [
+            samples.example_message(messages.EPISODE_EVENT, seed=2).episode_id
+        ]
+        assert len(everyone) == 1  # its own viewpoint, as ROS 2 delivers it by default
+        assert codec.messages_equal(from_other[0], event, messages.EPISODE_EVENT)
     finally:
         other.close()
 

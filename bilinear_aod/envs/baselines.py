@@ -147,13 +147,31 @@ class QPolicy:
         self.name = name or (net.config.kind if net is not None else 'q-network')
         self.last_q = np.zeros(0, np.float32)
         """The Q-values behind the last action (the node publishes them)."""
+        self._prepared: tuple[np.ndarray, np.ndarray] | None = None
 
     def reset(self, seed: int | None = None) -> None:
-        """Nothing to reset: the policy is deterministic."""
+        """Forget a prepared observation; the policy is deterministic otherwise."""
+        self._prepared = None
+
+    def prepare(self, obs: np.ndarray) -> None:
+        """Compute the Q-values of an observation ahead of :meth:`act`.
+
+        The next :meth:`act` on this very array (the same object) takes them instead of a
+        forward pass of its own; any other call forgets them. The policy node prepares the
+        observation of a view as soon as its image is here, while the detector works on it.
+
+        :param obs: the observation the next action may be asked for.
+        """
+        self._prepared = (obs, np.asarray(self.greedy.q_values(obs), dtype=np.float32))
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> int:
-        """The greedy action (lowest index among ties), from one forward pass."""
-        self.last_q = np.asarray(self.greedy.q_values(obs), dtype=np.float32)
+        """The greedy action (lowest index among ties), from one forward pass (or the Q-values
+        :meth:`prepare` computed for this observation)."""
+        prepared, self._prepared = self._prepared, None
+        if prepared is not None and prepared[0] is obs:
+            self.last_q = prepared[1]
+        else:
+            self.last_q = np.asarray(self.greedy.q_values(obs), dtype=np.float32)
         return int(np.argmax(self.last_q))
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
@@ -191,6 +209,13 @@ class EpsilonPolicy:
         """Reset the wrapped policy, and seed the noise from the same seed."""
         self.base.reset(seed)
         self._rng = np.random.default_rng([0 if seed is None else seed, 0x65707331])
+
+    def prepare(self, obs: np.ndarray) -> None:
+        """What the wrapped policy prepares (see :meth:`QPolicy.prepare`); the noise is drawn
+        in :meth:`act`, as without it."""
+        prepare = getattr(self.base, 'prepare', None)
+        if prepare is not None:
+            prepare(obs)
 
     def act(self, obs: np.ndarray | None, info: dict[str, Any]) -> int:
         """The wrapped policy's action, or with probability epsilon a random one."""

@@ -99,11 +99,14 @@ _ANY_STATE = SampleState.Any | ViewState.Any | InstanceState.Any
 _TAKE_BATCH = 64
 
 
-def dds_qos(profile: QosProfile, user_data: bytes = b'') -> Qos:
+def dds_qos(profile: QosProfile, user_data: bytes = b'', *, ignore_local: bool = False) -> Qos:
     """The Cyclone QoS rmw_cyclonedds_cpp would use for a profile.
 
     :param profile: the reader's or writer's profile.
     :param user_data: the USER_DATA value (``typehash=...;``).
+    :param ignore_local: a reader that does not match the writers of its own participant
+        (what rmw_cyclonedds_cpp sets for a subscription with ``ignore_local_publications``:
+        Cyclone's IGNORELOCAL PARTICIPANT).
     :return: a reader/writer :class:`~cyclonedds.core.Qos`.
     """
     policies: list[Any] = [
@@ -123,6 +126,8 @@ def dds_qos(profile: QosProfile, user_data: bytes = b'') -> Qos:
         policies.append(Policy.Durability.Volatile)
     if user_data:
         policies.append(Policy.Userdata(user_data))
+    if ignore_local:
+        policies.append(Policy.IgnoreLocal.Participant)
     return Qos(*policies)
 
 
@@ -663,6 +668,7 @@ class Bus:
         depth: int | None = None,
         screen: Callable[[int], bool] | None = None,
         on_undecodable: Callable[[Exception], None] | None = None,
+        ignore_local: bool = False,
     ) -> Subscription:
         """Create a reader whose samples :meth:`spin` hands to ``callback``.
 
@@ -677,6 +683,8 @@ class Bus:
             drops it (the node's size bound; the node counts and logs it).
         :param on_undecodable: called with the error for a sample that does not decode
             (default: a warning on this module's logger).
+        :param ignore_local: neither match nor receive this bus's own writers (ROS 2's
+            ``ignore_local_publications``); their match counts then leave each other out.
         :return: the subscription.
         :raises UnknownTopicError: for a topic outside ``TOPICS`` without ``typename``.
         """
@@ -689,7 +697,7 @@ class Bus:
             reader = DataReader(
                 self._live(f'subscribe {ros_name}'),
                 self._topic('rt' + ros_name, typename),
-                dds_qos(profile, _user_data(typename)),
+                dds_qos(profile, _user_data(typename), ignore_local=ignore_local),
             )
             sub = Subscription(
                 self, ros_name, typename, reader, callback, raw, screen, on_undecodable

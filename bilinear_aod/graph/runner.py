@@ -117,6 +117,9 @@ class NodeRun:
             depth=self.wiring.subscription_depth,
             screen=lambda nbytes: node.accepts_payload(topic, nbytes),
             on_undecodable=lambda exc: node.undecodable(topic, exc),
+            # a node never takes its own publications (the policy publishes and reads
+            # /aod/episode): not matched, so neither sent to it nor decoded, nor counted below
+            ignore_local=True,
         )
 
     def _advertise(self, topic: str) -> None:
@@ -128,10 +131,9 @@ class NodeRun:
     def _matched(self, kind: str, topic: str) -> int:
         if kind == 'pub':
             pub = self.publishers.get(topic)
-            # Cyclone matches a node's own reader of the topic too; count only the others.
-            return 0 if pub is None else pub.matched() - (topic in self.subscriptions)
+            return 0 if pub is None else pub.matched()
         sub = self.subscriptions.get(topic)
-        return 0 if sub is None else sub.matched() - (topic in self.publishers)
+        return 0 if sub is None else sub.matched()
 
     def _acked(self, topic: str, timeout_s: float) -> bool:
         pub = self.publishers.get(topic)
@@ -159,7 +161,7 @@ class NodeRun:
             return
         self._match_check_at = now + _MATCH_CHECK_S
         for topic, sub in self.subscriptions.items():
-            count = sub.matched() - (topic in self.publishers)
+            count = sub.matched()
             if count != self._publishers_seen.get(topic, 0):
                 self._publishers_seen[topic] = count
                 plural = '' if count == 1 else 's'
@@ -173,13 +175,23 @@ class NodeRun:
     def spin(self) -> None:
         """Run callbacks and ticks until :meth:`stop`, or the schedule is done."""
         node = self.node
+        period = float(node.tick_period_s)
+        tick_at = time.monotonic()  # the first tick at once, then one every period
         while not self._stop.is_set():
-            self.bus.spin_once(node.tick_period_s)
+            now = time.monotonic()
+            if now >= tick_at:
+                # ticks and the middleware's loss counts on the node's period, as rclpy's
+                # timer calls them, not after every wake-up: each status query is a C call
+                # through ctypes, and a busy node wakes thousands of times a second
+                tick_at = now + period
+                node.tick()
+                self.report_losses()
+                if self.wiring.done:
+                    break
+            self.bus.spin_once(max(tick_at - time.monotonic(), 0.0))
             if self._stop.is_set():
                 break
             node.flush()
-            node.tick()
-            self.report_losses()
             self.log_matches()
             if self.wiring.done:
                 break

@@ -47,6 +47,9 @@ class RunningEpisode:
     """The awaited step's image, once here."""
     detection: Any = None
     """The awaited step's detection, once here."""
+    observation: Any = None
+    """The awaited step's observation, once built (before the detection where the observation
+    does not need it, so that the decision is computed while the detector works)."""
     deadline: float = 0.0
     """Monotonic time at which the awaited view is late."""
     retried: bool = False
@@ -67,7 +70,7 @@ class RunningEpisode:
 
     def clear_step(self) -> None:
         """Forget what arrived for the awaited step (a new step, or a view that did not fit)."""
-        self.viewpoint = self.image = self.detection = None
+        self.viewpoint = self.image = self.detection = self.observation = None
         self.view_timed = False
 
 

@@ -263,6 +263,12 @@ class PolicyNode(NodeLogic):
             EpsilonPolicy(base, params.epsilon, self.config.n_actions) if params.epsilon else base
         )
         self.policy_name = params.policy_name or self.behaviour.name
+        prepare = getattr(self.behaviour, 'prepare', None)
+        self._prepare: Callable[[np.ndarray], None] | None = (
+            prepare if needs_observation(self.behaviour) and not self.n_box_channels else None
+        )
+        """Computes a decision ahead (:meth:`QPolicy.prepare`) where the observation is the
+        image alone, so that it overlaps the detector's work on the same view."""
         self._tasks: dict[tuple[str, tuple[int, ...]], SceneTask] = {}
         self.schedule = make_schedule(params, self.dataset, self.config, self._task)
         self.session = secrets.token_hex(4)
@@ -541,6 +547,7 @@ class PolicyNode(NodeLogic):
         if waiting and messages.stamp_ns(run.viewpoint) == stamp:
             run.image = msg
             self._time_view(run)
+            self._prefetch(run)
             self._advance()
             return
         self._images[stamp] = msg
@@ -565,7 +572,23 @@ class PolicyNode(NodeLogic):
         run.image = self._images.pop(messages.stamp_ns(msg), None)
         self._time_view(run)
         self._match_detection(run)
+        self._prefetch(run)
         self._advance()
+
+    def _prefetch(self, run: RunningEpisode) -> None:
+        """Build the observation of a view whose image and viewpoint are here and prepare the
+        decision on it, while the detector works on the same view (its detection decides only
+        whether the episode ends; an observation that needs its boxes, MOP2, waits for it)."""
+        if (
+            self._prepare is None
+            or run.image is None
+            or run.viewpoint is None
+            or run.detection is not None
+            or run.observation is not None
+        ):
+            return
+        run.observation = self._observation(run)
+        self._prepare(run.observation)
 
     def _time_view(self, run: RunningEpisode) -> None:
         if run.image is not None and run.viewpoint is not None and not run.view_timed:
@@ -659,6 +682,7 @@ class PolicyNode(NodeLogic):
         run.found |= messages.identified_mask(run.detection, run.plan.targets)
         cfg = self.config
         success = run.found == run.task.all_found
+        step_event = None
         if step > 0:
             failed = not success and step >= cfg.max_actions
             reward = (
@@ -668,11 +692,10 @@ class PolicyNode(NodeLogic):
                 if failed
                 else cfg.reward_step
             )
-            self.publish(
-                'episode',
-                self._event(messages.STEP, run, action_id=run.actions[-1], reward=reward),
-            )
+            step_event = self._event(messages.STEP, run, action_id=run.actions[-1], reward=reward)
         if success or step >= cfg.max_actions:
+            if step_event is not None:
+                self.publish('episode', step_event)
             self.publish(
                 'episode',
                 self._event(messages.END, run, success=success, path_length=step),
@@ -684,8 +707,9 @@ class PolicyNode(NodeLogic):
                 return
             self._start_next()
             return
-        self._write_journal(run)
-        obs = self._observation(run) if needs_observation(self.behaviour) else None
+        obs = run.observation
+        if obs is None and needs_observation(self.behaviour):
+            obs = self._observation(run)
         info = {
             'scene_id': run.plan.scene_id,
             'view_index': run.view,
@@ -726,6 +750,10 @@ class PolicyNode(NodeLogic):
                 q_values=q,
             ),
         )
+        # the view is requested first, so that the server works while the rest is sent
+        if step_event is not None:
+            self.publish('episode', step_event)
+        self._write_journal(run)
 
     def _observation(self, run: RunningEpisode) -> np.ndarray:
         return message_observation(
