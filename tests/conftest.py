@@ -15,6 +15,32 @@ from bilinear_aod.scenes.synth import SynthConfig, generate_dataset
 # DDS traffic of the tests stays on this host: no multicast on the machine's network.
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
+HEAVY_FIRST = (
+    'test_collect_offline.py',
+    'test_reproduce.py',
+    'test_learning_aod.py',
+    'test_train.py',
+    'test_train_offline_select.py',
+    'test_demo.py',
+    'test_synth.py',
+    'test_executor.py',
+    'test_bench_smoke.py',
+    'test_hostile.py',
+    'test_replay_bag.py',
+)
+"""The test files that take longest (each 1-3.5 min of test time in a full run on two workers,
+``--durations`` on the 2-core development machine), longest first. They are collected first:
+pytest-xdist's ``loadfile`` hands out files in collection order, and one of them last would
+keep one worker busy minutes after the other ran out of work."""
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Move the :data:`HEAVY_FIRST` files to the front (a stable sort: the order within a
+    file, and among the other files, stays as collected)."""
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
 TINY_SYNTH = SynthConfig(n_scenes=3, n_seen=2, image_size=64, azimuth_step_deg=20.0, seed=7)
 """Three 126-view scenes at 64 px: what the env, evaluation and learning tests run on."""
 
