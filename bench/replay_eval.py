@@ -7,12 +7,17 @@ the episodes recorded); its time is the policy's own ``running_s``, from its fir
 start to its schedule's end (process start-up and discovery left out). The peer is
 :func:`bilinear_aod.evaluate.evaluate` in one process on the scene bag's scenes. Both give the
 same episodes (the replay compares them one by one when asked; here it is timed alone).
+
+The note gives each node's CPU time per view while running (each node logs its process's CPU
+time at exit; a one-episode replay's is taken off as start-up), beside in-process evaluation's
+time per view: what the graph spends where, on the two cores it shares.
 """
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
+import re
 import tempfile
 import time
 
@@ -23,6 +28,36 @@ from bench._harness import Row, Scale, pick
 
 NAME = 'replay_eval'
 COMMAND = 'bilinear-aod bench --only replay_eval'
+
+_CPU_LINE = re.compile(r'([\d.]+) s of CPU in all')
+_NODES = ('policy', 'episode_recorder', 'detector_stub', 'viewpoint_server')
+
+
+def _node_cpu(logs: Path) -> dict[str, float]:
+    """Each node's CPU seconds, start-up included, from its exit line in ``<bag>-logs``."""
+    out = {}
+    for node in _NODES:
+        log = logs / f'{node}.log'
+        found = _CPU_LINE.findall(log.read_text()) if log.is_file() else []
+        if found:
+            out[node] = float(found[-1])
+    return out
+
+
+def _graph_run(scene_bag: Path, episodes: int = 0) -> tuple[dict[str, object], dict[str, float]]:
+    """One replay through the graph: the policy's summary and each node's CPU seconds."""
+    from bilinear_aod.runs.graph_runs import replay
+
+    with tempfile.TemporaryDirectory() as work:
+        report = replay(
+            scene_bag,
+            episodes=episodes,
+            compare=False,
+            quiet=True,
+            out=Path(work) / 'bag',
+            bags=Path(work),
+        )
+        return report['policy_summary'], _node_cpu(Path(report['logs']))
 
 
 def _in_process_s(scene_bag: Path, ckpt: Path) -> tuple[float, int]:
@@ -60,7 +95,6 @@ def run(scale: Scale, cache: Path) -> list[Row]:
     """
     from bilinear_aod.episodes.scene_bag import write_scene_bag
     from bilinear_aod.nodes.policy import SHIPPED_CHECKPOINT
-    from bilinear_aod.runs.graph_runs import replay
     from bilinear_aod.scenes.dataset import load_dataset
     from bilinear_aod.scenes.source import BopSceneSource
 
@@ -72,16 +106,29 @@ def run(scale: Scale, cache: Path) -> list[Row]:
         write_scene_bag(BopSceneSource(dataset), scene_bag, dataset=dataset)
     reps = pick(scale, 1, 2, 3)
     graph_rate, local_rate, episodes = [], [], 0
+    cpu_runs: list[dict[str, float]] = []
+    views: list[int] = []
     for _ in range(reps):
-        with tempfile.TemporaryDirectory() as work:
-            report = replay(
-                scene_bag, compare=False, quiet=True, out=Path(work) / 'bag', bags=Path(work)
-            )
-        summary = report['policy_summary']
-        episodes = int(summary['episodes'])
-        graph_rate.append(episodes / float(summary['running_s']))
+        summary, cpu = _graph_run(scene_bag)
+        episodes = int(summary['episodes'])  # type: ignore[call-overload]
+        graph_rate.append(episodes / float(summary['running_s']))  # type: ignore[arg-type]
+        cpu_runs.append(cpu)
+        views.append(int(summary['latency_s']['request_to_view']['n']))  # type: ignore[index]
         seconds, n = _in_process_s(scene_bag, SHIPPED_CHECKPOINT)
         local_rate.append(n / seconds)
+    # each node's CPU per view while running: a whole run's less a one-episode run's (not at
+    # the tiny scale, whose runs are mostly start-up)
+    per_view: dict[str, float] = {}
+    if scale != 'tiny':
+        _, startup = _graph_run(scene_bag, episodes=1)
+        per_view = {
+            node: float(
+                np.median([(c[node] - startup[node]) / v for c, v in zip(cpu_runs, views)])
+            )
+            for node in _NODES
+            if node in startup and all(node in c for c in cpu_runs)
+        }
+    cpu_note = ', '.join(f'{node} {1e3 * s:.2f}' for node, s in per_view.items()) or 'not measured'
     return [
         Row(
             NAME,
@@ -94,6 +141,9 @@ def run(scale: Scale, cache: Path) -> list[Row]:
             command=COMMAND,
             goal=0.5,
             note=f'{episodes} episodes on {n_scenes} scenes of 64 px, {reps} runs each; the '
-            'graph records every message',
+            'graph records every message; CPU per view while running (ms, a whole run less a '
+            f'one-episode run): {cpu_note}; in-process '
+            f'{1e3 / float(np.median(local_rate)) * episodes / float(np.median(views)):.2f} ms '
+            'per view',
         )
     ]

@@ -17,6 +17,7 @@ from rosbags.rosbag2 import Reader as RosbagsReader
 from bilinear_aod.envs import make_aod_env
 from bilinear_aod.envs.baselines import make_baseline
 from bilinear_aod.episodes import check_bag, iter_episodes, salvage_bag
+from bilinear_aod.episodes.errors import BagError
 from bilinear_aod.evaluate import evaluate
 from bilinear_aod.graph import dds
 from bilinear_aod.graph.launch import GraphLauncher
@@ -71,7 +72,9 @@ def test_four_processes_run_oracle_episodes_that_the_bag_rebuilds(
     status = launcher.stop()
     assert set(status.values()) == {0}, status
     for node in launcher.nodes.values():
-        assert re.search(r'stopped after [\d.]+ s and \d+ wakeups', node.log()), node.log()
+        assert re.search(r'stopped after [\d.]+ s and \d+ wakeups; [\d.]+ s of CPU', node.log()), (
+            node.log()
+        )
     assert check_bag(bag).ok
     with RosbagsReader(bag) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
@@ -159,6 +162,18 @@ def test_a_policy_killed_mid_episode_and_restarted_leaves_an_aborted_episode(
     assert aborted[0].episode_id.split('-')[0] != done[0].episode_id.split('-')[0]
 
 
+def _salvaged(bag: Path, folder: Path) -> int:
+    """How many whole episodes salvage reads from a bag that is still being written."""
+    import shutil
+
+    shutil.rmtree(folder, ignore_errors=True)
+    try:
+        salvage_bag(bag, folder, report=check_bag(bag))
+        return sum(1 for e in iter_episodes(folder, images=False) if e.trainable)
+    except (BagError, OSError):  # not readable yet (no chunk written)
+        return 0
+
+
 @pytest.mark.slow
 def test_a_killed_recorder_leaves_a_bag_that_salvage_reads_to_the_last_episode(
     launcher: GraphLauncher, synth_root: Path, tmp_path: Path
@@ -170,7 +185,10 @@ def test_a_killed_recorder_leaves_a_bag_that_salvage_reads_to_the_last_episode(
         _policy(tmp_path, synth_root, behaviour='random', schedule='random', episodes=6),
     )
     _wait(launcher, 'policy')
-    time.sleep(1.0)  # the recorder takes the last samples
+    # the recorder flushes its bag at every END: wait until the last episode can be salvaged
+    deadline = time.monotonic() + 30
+    while _salvaged(bag, tmp_path / 'peek') < 6 and time.monotonic() < deadline:
+        time.sleep(0.2)
     launcher.kill('episode_recorder')
     report = check_bag(bag)
     assert not report.ok and any(p.kind == 'truncated' for p in report.errors)

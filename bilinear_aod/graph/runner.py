@@ -261,8 +261,10 @@ def run_node(
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
-    # The wake-up count is the logical idle check: data, ticks and the Ctrl-C bound only.
+    # The wake-up count is the logical idle check: data, ticks and the Ctrl-C bound only; the
+    # process's CPU time (start-up included) says where a busy graph's time goes.
     run.log.info(
-        f'{name} stopped after {time.monotonic() - started:.1f} s and {bus.wakeups} wakeups'
+        f'{name} stopped after {time.monotonic() - started:.1f} s and {bus.wakeups} wakeups; '
+        f'{time.process_time():.2f} s of CPU in all'
     )
     return 0
