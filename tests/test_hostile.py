@@ -244,7 +244,7 @@ def test_hostile_messages_alter_no_episode_and_are_each_logged_and_counted(
     # One recorder confirmation per episode (about 0.17 s each) paces the schedule as the
     # rounds were designed for; with the default of 20, the soak's later rounds met floods of
     # answers that pushed most hostile samples out of the nodes' readers unseen.
-    confirm = {'recorder_confirm_every': 1} if rounds > 1 else {}
+    confirm = {'recorder_confirm_every': 1, 'recorder_confirm_period_s': 0.0} if rounds > 1 else {}
     _start_graph(launcher, synth_root, tmp_path, bag, episodes=episodes, **confirm)
     watch = Watcher(launcher.domain_id)
     inj = Injector(launcher.domain_id)

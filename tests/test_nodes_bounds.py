@@ -261,3 +261,38 @@ def test_bag_info_counts_another_sessions_episodes_apart(
     sessions = {s['session']: s for s in info['sessions']}
     assert set(sessions) == {policy.session, 'f00d'}
     assert sessions[policy.session]['episodes'] == 2 and sessions['f00d']['episodes'] == 1
+
+
+def test_recorder_confirmations_wait_for_both_the_episode_count_and_the_period() -> None:
+    from bilinear_aod.nodes.recorder_presence import RecorderPresence
+
+    ports = RecordingPorts()
+    asked: list[float] = []
+    ports.acked = lambda topic, timeout_s: asked.append(ports.time_s) is None
+    watch = RecorderPresence(
+        ports, required=True, ack_timeout_s=1.0, confirm_every=3, confirm_period_s=5.0
+    )
+    for _ in range(9):  # fast episodes: the count is reached long before the period
+        ports.time_s += 0.25
+        assert watch.episode_finished(last=False)
+    assert asked == [] and watch.unconfirmed == 9
+    ports.time_s += 3.0  # 5 s after the first episode's end
+    assert watch.episode_finished(last=False)
+    assert asked == [ports.time_s] and watch.unconfirmed == 0 and watch.confirmations == 1
+    for _ in range(2):  # slow episodes: the period passes, the count decides
+        ports.time_s += 10.0
+        watch.episode_finished(last=False)
+    assert len(asked) == 1 and watch.unconfirmed == 2
+    ports.time_s += 10.0
+    watch.episode_finished(last=False)
+    assert len(asked) == 2
+    watch.episode_finished(last=True)  # the last one of the schedule is always confirmed
+    assert len(asked) == 3 and watch.confirmations == 3
+    # a recorder that does not acknowledge: the unconfirmed episodes are reported
+    ports.acked = lambda topic, timeout_s: False
+    for _ in range(3):
+        ports.time_s += 10.0
+        ok = watch.episode_finished(last=False)
+    assert not ok and watch.pause() == 3
+    with pytest.raises(ValueError, match='recorder_confirm_period_s'):
+        PolicyParams(recorder_confirm_period_s=-1.0)

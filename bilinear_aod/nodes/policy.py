@@ -171,6 +171,11 @@ class PolicyParams(InputLimits):
     the schedule). A confirmation blocks until the recorder acknowledges, which takes about one
     DDS heartbeat period (0.1-0.2 s); the episodes since the last confirmation count only once
     it succeeds, and run again if it fails."""
+    recorder_confirm_period_s: float = 5.0
+    """``require_recorder``: seconds that must also pass between two confirmations (besides
+    ``recorder_confirm_every`` episodes), so that a fast schedule (a replay runs 15 episodes a
+    second) confirms every few seconds, not every 1.5 s: a confirmation's heartbeat round
+    cost 10 % of a replay's time at 20 episodes. 0: by the episode count alone."""
     exit_when_done: bool = False
     """Exit once the schedule is done (after logging the summary)."""
     journal: str = ''
@@ -211,6 +216,8 @@ class PolicyParams(InputLimits):
             raise ValueError('recorder_ack_timeout_s must be > 0')
         if self.recorder_confirm_every < 1:
             raise ValueError('recorder_confirm_every must be >= 1')
+        if self.recorder_confirm_period_s < 0:
+            raise ValueError('recorder_confirm_period_s must be >= 0')
 
     def journal_path(self) -> Path:
         """The journal file in use."""
@@ -295,6 +302,7 @@ class PolicyNode(NodeLogic):
             required=params.require_recorder,
             ack_timeout_s=params.recorder_ack_timeout_s,
             confirm_every=params.recorder_confirm_every,
+            confirm_period_s=params.recorder_confirm_period_s,
         )
         """Whether the recorder is there (``require_recorder``), and the pauses for want of it."""
         self._own_errors: set[int] = set()
@@ -817,6 +825,7 @@ class PolicyNode(NodeLogic):
             'scheduled': len(self.schedule),
             'rejected': dict(sorted(self.checks.rejected.items())),
             'recorder_pauses': self.recorder.pauses,
+            'recorder_confirmations': self.recorder.confirmations,
             'paused_s': self.recorder.paused_s,
             'running_s': self._running_s(),
             'counted': len(counted),

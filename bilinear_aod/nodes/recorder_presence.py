@@ -3,8 +3,9 @@
 With ``require_recorder``, a policy runs episodes only while a recorder is matched on
 ``/aod/episode`` and acknowledges their events. It waits for one before its first episode and
 pauses (it does not fail) when the recorder disappears; the finished episodes count only once
-a confirmation (every ``recorder_confirm_every`` episodes, and after the last of the schedule)
-finds their events acknowledged, and run again when it does not. A confirmation blocks until
+a confirmation (once ``recorder_confirm_every`` episodes and ``recorder_confirm_period_s``
+seconds have passed since the last, and after the last episode of the schedule) finds their
+events acknowledged, and run again when it does not. A confirmation blocks until
 the recorder acknowledges, about one DDS heartbeat period; a killed recorder stays matched
 until its lease expires, so it is the acknowledgement that finds it gone.
 
@@ -27,17 +28,28 @@ class RecorderPresence:
     :param ports: the policy's ports (``matched`` and ``acked`` on its ``episode`` writer).
     :param required: ``require_recorder``; ``False``: every question answers yes.
     :param ack_timeout_s: seconds the recorder has to acknowledge at a confirmation.
-    :param confirm_every: finished episodes between two confirmations.
+    :param confirm_every: finished episodes between two confirmations, at least.
+    :param confirm_period_s: seconds between two confirmations, at least (0: none).
     """
 
     def __init__(
-        self, ports: Ports, *, required: bool, ack_timeout_s: float, confirm_every: int
+        self,
+        ports: Ports,
+        *,
+        required: bool,
+        ack_timeout_s: float,
+        confirm_every: int,
+        confirm_period_s: float = 0.0,
     ) -> None:
         self.ports = ports
         self.required = required
         """Whether episodes run only while a recorder is there."""
         self.ack_timeout_s = ack_timeout_s
         self.confirm_every = confirm_every
+        self.confirm_period_s = confirm_period_s
+        self.confirmations = 0
+        """Confirmations made (each one heartbeat round of waiting)."""
+        self._confirmed_at: float | None = None
         self.unconfirmed = 0
         """Finished episodes (the last ones) whose events the recorder may lack."""
         self.pauses = 0
@@ -70,16 +82,22 @@ class RecorderPresence:
         """
         if not self.required:
             return True
+        now = self.ports.monotonic()
+        if self._confirmed_at is None:  # the period runs from the first episode's end
+            self._confirmed_at = now
         self.unconfirmed += 1
-        if last or self.unconfirmed >= self.confirm_every:
+        due = self.unconfirmed >= self.confirm_every
+        if last or (due and now - self._confirmed_at >= self.confirm_period_s):
             return self._confirm()
         return True
 
     def _confirm(self) -> bool:
         """Whether the recorder acknowledged every event so far (then none is unconfirmed)."""
+        self.confirmations += 1
         if self.unconfirmed and not self.present(self.ack_timeout_s):
             return False
         self.unconfirmed = 0
+        self._confirmed_at = self.ports.monotonic()
         return True
 
     def pause(self) -> int:

@@ -121,6 +121,9 @@
     # matched until its lease expires).
     recorder_ack_timeout_s: 1.0
     recorder_confirm_every: 20
+    # require_recorder: seconds that must also pass between two confirmations (0: by the
+    # episode count alone).
+    recorder_confirm_period_s: 5.0
     # Widest image accepted, pixels; wider ones are dropped before use (with a warning).
     max_image_width: 4096
     # Tallest image accepted, pixels.
