@@ -104,7 +104,7 @@ def run(scale: Scale, cache: Path) -> list[Row]:
     scene_bag = cache / f'scene-bag-{n_scenes}'
     if not (scene_bag / 'metadata.yaml').is_file():
         write_scene_bag(BopSceneSource(dataset), scene_bag, dataset=dataset)
-    reps = pick(scale, 1, 2, 3)
+    reps = pick(scale, 1, 3, 3)
     graph_rate, local_rate, episodes = [], [], 0
     cpu_runs: list[dict[str, float]] = []
     views: list[int] = []
