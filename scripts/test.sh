@@ -17,7 +17,9 @@ echo "test: ruff"
 workers="${TEST_WORKERS:-$(nproc)}"
 ((workers > 4)) && workers=4
 parallel=()
-((workers > 1)) && parallel=(-n "$workers" --dist loadfile)
+# --no-loadscope-reorder: files go out in collection order, the longest first (HEAVY_FIRST in
+# tests/conftest.py); xdist's default order (most tests first) left the longest ones last
+((workers > 1)) && parallel=(-n "$workers" --dist loadfile --no-loadscope-reorder)
 
 echo "test: pytest (${workers} workers)"
 set +e

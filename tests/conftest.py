@@ -30,8 +30,9 @@ HEAVY_FIRST = (
 )
 """The test files that take longest (each 1-3.5 min of test time in a full run on two workers,
 ``--durations`` on the 2-core development machine), longest first. They are collected first:
-pytest-xdist's ``loadfile`` hands out files in collection order, and one of them last would
-keep one worker busy minutes after the other ran out of work."""
+with ``--no-loadscope-reorder`` (``scripts/test.sh``) pytest-xdist's ``loadfile`` hands out
+files in collection order, and one of them last would keep one worker busy minutes after the
+other ran out of work (xdist's own order, files with the most tests first, did that)."""
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
