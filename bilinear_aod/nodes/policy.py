@@ -167,8 +167,9 @@ class PolicyParams(InputLimits):
     at each confirmation; a recorder that does not is taken as gone (a killed one stays matched
     until its lease expires)."""
     recorder_confirm_every: int = 20
-    """``require_recorder``: finished episodes between two confirmations (and the last one of
-    the schedule). A confirmation blocks until the recorder acknowledges, which takes about one
+    """``require_recorder``: finished episodes between two confirmations, at least (and
+    ``recorder_confirm_period_s`` seconds; the last episode of the schedule is always
+    confirmed). A confirmation blocks until the recorder acknowledges, which takes about one
     DDS heartbeat period (0.1-0.2 s); the episodes since the last confirmation count only once
     it succeeds, and run again if it fails."""
     recorder_confirm_period_s: float = 5.0
