@@ -247,10 +247,14 @@ def test_replaying_a_checkpoint_equals_in_process_evaluation_episode_by_episode(
 def test_replaying_the_random_policy_with_a_seed_equals_in_process_evaluation(
     scene_bag: Path, synth_root: Path, tmp_path: Path
 ) -> None:
+    # composed: the server, the detector and the policy in one process, the recorder apart
     report = _replay(
         tmp_path, '--bag', str(scene_bag), '--behaviour', 'random', '--seed', '5',
-        '--episodes', '60', '--out', 'replayed',
+        '--episodes', '60', '--out', 'replayed', '--compose',
     )  # fmt: skip
+    container = tmp_path / report['logs'] / 'viewpoint_server.log'
+    assert 'messages handed over in process' in container.read_text()
+    assert not (tmp_path / report['logs'] / 'policy.log').exists()
     assert report['agree'], report['mismatches'][:3]
     env = make_aod_env(synth_root, split='all')
     want = evaluate(env, make_baseline('random', env, 5), seed=5).episodes[:60]

@@ -157,3 +157,18 @@ def add_namespace_arg(parser: argparse.ArgumentParser) -> None:
         help=f'run the four nodes and their topics under this namespace ({NAMESPACE}); the bag '
         'records the topics as named there, e.g. /robot1/image',
     )
+
+
+def add_compose_arg(parser: argparse.ArgumentParser) -> None:
+    """Add ``--compose`` (the server, detector and policy in one process).
+
+    :param parser: the verb's parser.
+    """
+    parser.add_argument(
+        '--compose',
+        action='store_true',
+        help='run the viewpoint server, the detector and the policy in one process with '
+        'intra-process delivery, as an rclcpp component container does (the recorder in its '
+        'own, over DDS): the same episodes and bag, more episodes a second; default: a '
+        'process per node',
+    )

@@ -8,6 +8,7 @@ from pathlib import Path
 from bilinear_aod.cli import CliError
 from bilinear_aod.cli._common import (
     SIGTERM_STATUS,
+    add_compose_arg,
     add_json_arg,
     add_namespace_arg,
     emit_json,
@@ -65,6 +66,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         '--out', type=Path, default=None, help='the bag to record (default: bags/collect-<time>)'
     )
     add_namespace_arg(p)
+    add_compose_arg(p)
     add_json_arg(p)
     p.set_defaults(func=_run)
 
@@ -103,6 +105,7 @@ def _run(args: argparse.Namespace) -> int:
             out=args.out,
             quiet=args.json,
             namespace=args.namespace,
+            compose=args.compose,
         )
     )
     if result is None:

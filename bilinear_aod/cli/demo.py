@@ -19,6 +19,7 @@ from typing import Any
 from bilinear_aod.cli import CliError
 from bilinear_aod.cli._common import (
     SIGTERM_STATUS,
+    add_compose_arg,
     add_json_arg,
     add_namespace_arg,
     emit_json,
@@ -75,6 +76,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         '--bags', type=Path, default=Path('bags'), help='folder for the bag (default bags/)'
     )
     add_namespace_arg(p)
+    add_compose_arg(p)
     add_json_arg(p)
     p.set_defaults(func=_run)
 
@@ -138,6 +140,7 @@ def _run(args: argparse.Namespace) -> int:
             bags=args.bags,
             quiet=args.json,
             namespace=args.namespace,
+            compose=args.compose,
         )
     )
     if result is None:

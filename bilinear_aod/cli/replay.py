@@ -9,6 +9,7 @@ from typing import Any
 from bilinear_aod.cli import CliError
 from bilinear_aod.cli._common import (
     SIGTERM_STATUS,
+    add_compose_arg,
     add_json_arg,
     add_namespace_arg,
     emit_json,
@@ -71,6 +72,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument('--no-compare', action='store_true', help='skip the in-process evaluation')
     add_namespace_arg(p)
+    add_compose_arg(p)
     add_json_arg(p)
     p.set_defaults(func=_run)
 
@@ -129,6 +131,7 @@ def _run(args: argparse.Namespace) -> int:
             compare=not args.no_compare,
             quiet=args.json,
             namespace=args.namespace,
+            compose=args.compose,
         )
     )
     if result is None:

@@ -558,7 +558,7 @@ class Bus:
         """Returns from the WaitSet in :meth:`spin`/:meth:`spin_once` (a logical idle check)."""
         self._lock = threading.RLock()
         self._topics: dict[str, Topic] = {}
-        self._node = _NodeInfo()
+        self._nodes: dict[str, _NodeInfo] = {node_name: _NodeInfo()}
         self._stop = False
         _DOMAINS.acquire(domain_id, config)
         self._domain_held = True
@@ -590,6 +590,41 @@ class Bus:
     def __repr__(self) -> str:
         state = 'closed' if self.closed else f'domain {self.domain_id}'
         return f'<Bus {self.namespace.rstrip("/")}/{self.node_name} {state}>'
+
+    @property
+    def node_names(self) -> list[str]:
+        """The nodes announced on ``ros_discovery_info``: :attr:`node_name` first, then those
+        of :meth:`add_node`."""
+        return list(self._nodes)
+
+    def add_node(self, name: str) -> None:
+        """Host one more node on this participant, as an rclcpp component container does: its
+        endpoints (``node=name`` in :meth:`publisher` and :meth:`subscribe`) are announced
+        under its own name.
+
+        :param name: the node's name.
+        :raises ValueError: for a name the bus already hosts.
+        """
+        with self._lock:
+            if name in self._nodes:
+                raise ValueError(f'{self} already hosts a node named {name!r}')
+            self._nodes[name] = _NodeInfo()
+            self._announce()
+
+    def _node_info(self, node: str | None) -> _NodeInfo:
+        try:
+            return self._nodes[self.node_name if node is None else node]
+        except KeyError:
+            raise ValueError(
+                f'{self} hosts no node named {node!r} (it hosts {", ".join(self._nodes)}); '
+                'add it with add_node() first'
+            ) from None
+
+    def _readers(self) -> list[Subscription]:
+        return [sub for info in self._nodes.values() for sub in info.readers]
+
+    def _writers(self) -> list[Publisher]:
+        return [pub for info in self._nodes.values() for pub in info.writers]
 
     @property
     def closed(self) -> bool:
@@ -633,13 +668,20 @@ class Bus:
         return qos if qos is not None else self._qos.get(ros_name, DEFAULT_QOS)
 
     def publisher(
-        self, topic: str, *, typename: str | None = None, qos: QosProfile | None = None
+        self,
+        topic: str,
+        *,
+        typename: str | None = None,
+        qos: QosProfile | None = None,
+        node: str | None = None,
     ) -> Publisher:
         """Create a writer.
 
         :param topic: topic name, relative to :attr:`namespace` or absolute.
         :param typename: full type name; looked up in ``TOPICS`` when omitted.
         :param qos: QoS; the bus's per-topic profile or :data:`DEFAULT_QOS` when omitted.
+        :param node: the hosted node it belongs to (:meth:`add_node`); :attr:`node_name` when
+            omitted.
         :return: the publisher.
         :raises UnknownTopicError: for a topic outside ``TOPICS`` without ``typename``.
         """
@@ -647,13 +689,14 @@ class Bus:
         typename = _typename_for(topic, self.namespace, typename)
         profile = self._qos_for(ros_name, qos)
         with self._lock:
+            info = self._node_info(node)
             writer = DataWriter(
                 self._live(f'publish {ros_name}'),
                 self._topic('rt' + ros_name, typename),
                 dds_qos(profile, _user_data(typename)),
             )
             pub = Publisher(self, ros_name, typename, writer)
-            self._node.writers.append(pub)
+            info.writers.append(pub)
             self._announce()
         return pub
 
@@ -669,6 +712,7 @@ class Bus:
         screen: Callable[[int], bool] | None = None,
         on_undecodable: Callable[[Exception], None] | None = None,
         ignore_local: bool = False,
+        node: str | None = None,
     ) -> Subscription:
         """Create a reader whose samples :meth:`spin` hands to ``callback``.
 
@@ -685,6 +729,8 @@ class Bus:
             (default: a warning on this module's logger).
         :param ignore_local: neither match nor receive this bus's own writers (ROS 2's
             ``ignore_local_publications``); their match counts then leave each other out.
+        :param node: the hosted node it belongs to (:meth:`add_node`); :attr:`node_name` when
+            omitted.
         :return: the subscription.
         :raises UnknownTopicError: for a topic outside ``TOPICS`` without ``typename``.
         """
@@ -694,6 +740,7 @@ class Bus:
         if depth is not None:
             profile = dataclasses.replace(profile, depth=depth)
         with self._lock:
+            info = self._node_info(node)
             reader = DataReader(
                 self._live(f'subscribe {ros_name}'),
                 self._topic('rt' + ros_name, typename),
@@ -703,18 +750,19 @@ class Bus:
                 self, ros_name, typename, reader, callback, raw, screen, on_undecodable
             )
             self._waitset.attach(sub.condition)
-            self._node.readers.append(sub)
+            info.readers.append(sub)
             self._announce()
         return sub
 
     def _forget(self, endpoint: Publisher | Subscription, entity: Any) -> None:
         with self._lock:
-            if isinstance(endpoint, Subscription):
-                self._waitset.detach(endpoint.condition)
-                _delete(endpoint.condition)
-                self._node.readers.remove(endpoint)
-            else:
-                self._node.writers.remove(endpoint)
+            for info in self._nodes.values():
+                if isinstance(endpoint, Subscription) and endpoint in info.readers:
+                    self._waitset.detach(endpoint.condition)
+                    _delete(endpoint.condition)
+                    info.readers.remove(endpoint)
+                elif isinstance(endpoint, Publisher) and endpoint in info.writers:
+                    info.writers.remove(endpoint)
             _delete(entity)
             if not self.closed:
                 self._announce()
@@ -728,14 +776,17 @@ class Bus:
         def gids(guids: Iterable[bytes]) -> list[Any]:
             return [gid(data=_gid_array(g)) for g in guids]
 
-        node = types['rmw_dds_common/msg/NodeEntitiesInfo'](
-            node_namespace=self.namespace,
-            node_name=self.node_name,
-            reader_gid_seq=gids(s.gid for s in self._node.readers),
-            writer_gid_seq=gids(p.gid for p in self._node.writers),
-        )
+        nodes = [
+            types['rmw_dds_common/msg/NodeEntitiesInfo'](
+                node_namespace=self.namespace,
+                node_name=name,
+                reader_gid_seq=gids(s.gid for s in node.readers),
+                writer_gid_seq=gids(p.gid for p in node.writers),
+            )
+            for name, node in self._nodes.items()
+        ]
         info = types[_DISCOVERY_INFO_TYPE](
-            gid=gid(data=_gid_array(self.gid)), node_entities_info_seq=[node]
+            gid=gid(data=_gid_array(self.gid)), node_entities_info_seq=nodes
         )
         ddspy_write(self._info_writer._ref, encode(info, _DISCOVERY_INFO_TYPE))
 
@@ -757,7 +808,7 @@ class Bus:
             if triggered:
                 handled = 0
                 with self._lock:
-                    subs = list(self._node.readers)
+                    subs = self._readers()
                 for sub in subs:
                     handled += sub._dispatch()
                 return handled
@@ -796,10 +847,11 @@ class Bus:
             if participant is None and not getattr(self, '_domain_held', False):
                 return
             self._participant = None
-            for sub in list(getattr(self, '_node', _NodeInfo()).readers):
-                sub.close()
-            for pub in list(getattr(self, '_node', _NodeInfo()).writers):
-                pub.close()
+            if hasattr(self, '_nodes'):
+                for sub in self._readers():
+                    sub.close()
+                for pub in self._writers():
+                    pub.close()
             for entity in (
                 getattr(self, '_info_writer', None),
                 *getattr(self, '_topics', {}).values(),

@@ -130,28 +130,56 @@ class GraphLauncher:
         :return: the process.
         :raises ValueError: for a name already started.
         """
-        cls = node_class(kind)
-        name = name or cls.NAME
-        if name in self.nodes:
-            raise ValueError(f'a node named {name!r} was already started')
-        params_path = self.log_dir / f'{name}.yaml'
+        return self.compose(
+            {kind: params or {}}, names={kind: name} if name else None, extra_args=extra_args
+        )[0]
+
+    def compose(
+        self,
+        nodes: Mapping[str, Mapping[str, Any]],
+        *,
+        names: Mapping[str, str] | None = None,
+        extra_args: Iterable[str] = (),
+    ) -> list[NodeProcess]:
+        """Start nodes in one process with intra-process delivery (a
+        :class:`~bilinear_aod.graph.runner.ComponentContainer`); one node is a plain node
+        process.
+
+        The process is named, and its log and parameter file are named, after its first node.
+
+        :param nodes: node kind -> its parameters (all in ``<log_dir>/<first name>.yaml``).
+        :param names: node kind -> its node name (the kind's ROS name by default); unique
+            per launcher.
+        :param extra_args: more arguments before the kinds (``-v``).
+        :return: one entry per node, all of the same process.
+        :raises ValueError: for no node, or a name already started.
+        """
+        if not nodes:
+            raise ValueError('compose() needs at least one node')
+        chosen = {k: (names or {}).get(k) or node_class(k).NAME for k in nodes}
+        for name in chosen.values():
+            if name in self.nodes:
+                raise ValueError(f'a node named {name!r} was already started')
+        first = next(iter(chosen.values()))
+        params_path = self.log_dir / f'{first}.yaml'
         params_path.write_text(
             yaml.safe_dump(
-                {f'/**/{name}': {'ros__parameters': dict(params or {})}}, sort_keys=False
+                {f'/**/{chosen[k]}': {'ros__parameters': dict(p)} for k, p in nodes.items()},
+                sort_keys=False,
             ),
             encoding='utf-8',
         )
-        log_path = self.log_dir / f'{name}.log'
+        log_path = self.log_dir / f'{first}.log'
         log = open(log_path, 'ab')  # noqa: SIM115 - closed in stop()
         self._files.append(log)
+        named = [a for k in nodes for a in ('--name', f'{k}={chosen[k]}')]
         cmd = [
             sys.executable,
             '-m',
             'bilinear_aod.cli.node',
             *extra_args,
-            kind,
-            '--name',
-            name,
+            *nodes,
+            *named,
             '--params-file',
             str(params_path),
             '--domain',
@@ -168,9 +196,12 @@ class GraphLauncher:
             process_group=0,
             preexec_fn=_die_with_parent if sys.platform.startswith('linux') else None,
         )
-        node = NodeProcess(kind, name, proc, log_path, params_path)
-        self.nodes[name] = node
-        return node
+        started = []
+        for kind, name in chosen.items():
+            node = NodeProcess(kind, name, proc, log_path, params_path)
+            self.nodes[name] = node
+            started.append(node)
+        return started
 
     def wait(self, name: str, timeout: float | None = None) -> int | None:
         """Wait for a node to exit.
@@ -235,8 +266,8 @@ class GraphLauncher:
         return sorted(self.nodes, key=lambda n: rank.get(self.nodes[n].kind, 1))
 
     def pids(self) -> list[int]:
-        """Process ids of the nodes started."""
-        return [n.pid for n in self.nodes.values()]
+        """Process ids of the nodes started (one per container)."""
+        return list(dict.fromkeys(n.pid for n in self.nodes.values()))
 
 
 def _heard(

@@ -12,7 +12,9 @@ bus. ``bilinear-aod node <kind>`` calls it.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping
+from collections import deque
+from collections.abc import Callable, Iterable, Mapping, Sequence
+import functools
 import logging
 import os
 import signal
@@ -22,10 +24,19 @@ from typing import Any
 
 from bilinear_aod.graph.dds import Bus, Publisher, Subscription
 from bilinear_aod.interfaces import NAMESPACE
-from bilinear_aod.nodes import NODES, NodeLogic, Ports, build_node
+from bilinear_aod.interfaces.codec import encode
+from bilinear_aod.nodes import NODES, NodeLogic, Ports, Wiring, build_node
 from bilinear_aod.nodes.params import build_params, load_params_file, parse_assignments
 
-__all__ = ['NodeRun', 'node_class', 'node_params', 'run_node']
+__all__ = [
+    'ComponentContainer',
+    'HostedNode',
+    'NodeRun',
+    'node_class',
+    'node_params',
+    'run_container',
+    'run_node',
+]
 
 _FLUSH_S = 3.0
 _MATCH_CHECK_S = 0.05
@@ -80,60 +91,47 @@ def node_params(
     return build_params(cls.PARAMS, merged, name)
 
 
-class NodeRun:
-    """A node's logic wired to a bus; :meth:`spin` runs it. Made by :func:`run_node`.
+_STOP_RANK = {'policy': 0, 'viewpoint_server': 1, 'detector_stub': 1, 'episode_recorder': 2}
+"""Closing order in a container by logic class ``NAME``: the policy first (it closes its
+episode), the recorder last (it records that)."""
 
+
+class HostedNode:
+    """One node of a :class:`ComponentContainer`: its logic, endpoints and bookkeeping.
+
+    :param container: the container.
     :param cls: the logic class.
     :param params: its parameters.
-    :param bus: an open bus (closed by :meth:`close`).
+    :param name: its node name.
     """
 
-    def __init__(self, cls: type[NodeLogic], params: Any, bus: Bus) -> None:
-        self.bus = bus
-        self.log = logging.getLogger(f'bilinear_aod.node.{bus.node_name}')
-        self._stop = threading.Event()
+    def __init__(
+        self, container: ComponentContainer, cls: type[NodeLogic], params: Any, name: str
+    ) -> None:
+        self.name = name
+        """Its node name."""
+        self.log = logging.getLogger(f'bilinear_aod.node.{name}')
+        """Its logger."""
         self.publishers: dict[str, Publisher] = {}
+        """Relative topic -> its DDS writer."""
         self.subscriptions: dict[str, Subscription] = {}
+        """Relative topic -> its DDS reader (for publishers outside the process)."""
+        self.handlers: dict[str, Callable[[Any], None]] = {}
+        """Relative topic -> its handler (what the container's other nodes deliver to)."""
+        self.tick_at = 0.0
         self._losses: dict[tuple[str, str], int] = {}
         self._publishers_seen: dict[str, int] = {}
-        self._match_check_at = 0.0
         ports = Ports(
-            publish=self._publish,
+            publish=functools.partial(container._publish, self),
             log=self.log,
-            matched=self._matched,
-            namespace=bus.namespace,
+            matched=functools.partial(container._matched, self),
+            namespace=container.bus.namespace,
             acked=self._acked,
         )
         self.wiring = build_node(cls, params, ports)
+        """What :func:`~bilinear_aod.nodes.base.build_node` made."""
         self.node = self.wiring.node
-        self.wiring.connect(self._subscribe, self._advertise)
-
-    def _subscribe(self, topic: str, handler: Callable[[Any], None]) -> None:
-        node = self.node
-        self.subscriptions[topic] = self.bus.subscribe(
-            topic,
-            handler,
-            raw=self.wiring.raw,
-            depth=self.wiring.subscription_depth,
-            screen=lambda nbytes: node.accepts_payload(topic, nbytes),
-            on_undecodable=lambda exc: node.undecodable(topic, exc),
-            # a node never takes its own publications (the policy publishes and reads
-            # /aod/episode): not matched, so neither sent to it nor decoded, nor counted below
-            ignore_local=True,
-        )
-
-    def _advertise(self, topic: str) -> None:
-        self.publishers[topic] = self.bus.publisher(topic)
-
-    def _publish(self, topic: str, msg: Any) -> None:
-        self.publishers[topic].publish(msg)
-
-    def _matched(self, kind: str, topic: str) -> int:
-        if kind == 'pub':
-            pub = self.publishers.get(topic)
-            return 0 if pub is None else pub.matched()
-        sub = self.subscriptions.get(topic)
-        return 0 if sub is None else sub.matched()
+        """The logic."""
 
     def _acked(self, topic: str, timeout_s: float) -> bool:
         pub = self.publishers.get(topic)
@@ -149,23 +147,190 @@ class NodeRun:
                     self.node.on_transport_loss(topic, kind, new)
 
     def log_matches(self) -> None:
-        """Log each change in the number of remote publishers a subscription is matched with
-        (at most every :data:`_MATCH_CHECK_S`), e.g. ``/aod/image: 1 publisher matched``.
+        """Log each change in the number of remote publishers a subscription is matched with,
+        e.g. ``/aod/image: 1 publisher matched``.
 
         What a publisher sees (its writer matched this reader) can come before this reader
         matches the writer; a sample written in between is not delivered to a volatile reader.
         This line is this side's word that the link is up both ways.
         """
-        now = time.monotonic()
-        if now < self._match_check_at:
-            return
-        self._match_check_at = now + _MATCH_CHECK_S
         for topic, sub in self.subscriptions.items():
             count = sub.matched()
             if count != self._publishers_seen.get(topic, 0):
                 self._publishers_seen[topic] = count
                 plural = '' if count == 1 else 's'
                 self.log.info(f'{sub.topic}: {count} publisher{plural} matched')
+
+
+class ComponentContainer:
+    """Several nodes' logic in one process, on one DDS participant, with intra-process
+    delivery: the runner's rclcpp component container.
+
+    What a hosted node publishes reaches the container's other nodes subscribed to the topic
+    as the message object itself (no serialisation, no DDS, no wake-up of another process),
+    in publication order, from the container's one thread; a node that subscribes to raw CDR
+    (the recorder) gets the payload, serialised once. It is also written to DDS when a reader
+    outside the process is matched (a separate recorder, ``ros2 topic echo``), as rclcpp's
+    intra-process manager does. A node never gets its own publications. The participant
+    announces every hosted node on ``ros_discovery_info``, so ``ros2 node list`` lists them
+    all. Handlers must not change the messages they get: the container's other nodes see the
+    same objects.
+
+    A container with one node is the plain runner (:class:`NodeRun`).
+
+    :param bus: an open bus (closed by :meth:`close`); its :attr:`Bus.node_name` is the first
+        node's name.
+    """
+
+    def __init__(self, bus: Bus) -> None:
+        self.bus = bus
+        self.log = logging.getLogger(f'bilinear_aod.node.{bus.node_name}')
+        self.nodes: list[HostedNode] = []
+        """The hosted nodes, in the order they were added."""
+        self.intra_process = 0
+        """Messages handed from one hosted node to another without DDS."""
+        self._stop = threading.Event()
+        self._local: deque[tuple[HostedNode, str, Any]] = deque()
+        self._routes: dict[tuple[str, str], list[HostedNode]] = {}
+        """(sender's name, topic) -> the other hosted nodes subscribed to it."""
+        self._exiting: list[HostedNode] = []
+        self._match_check_at = 0.0
+
+    def add(self, cls: type[NodeLogic], params: Any, name: str | None = None) -> HostedNode:
+        """Build one more node's logic and create its endpoints.
+
+        :param cls: the logic class.
+        :param params: its parameters.
+        :param name: its node name (its class's ``NAME`` by default); the first node's is the
+            bus's :attr:`~bilinear_aod.graph.dds.Bus.node_name`.
+        :return: the hosted node.
+        :raises ValueError: for a name already hosted.
+        """
+        name = name or cls.NAME
+        if not self.nodes:
+            name = self.bus.node_name
+        elif any(h.name == name for h in self.nodes):
+            raise ValueError(f'this container already hosts a node named {name!r}')
+        else:
+            self.bus.add_node(name)
+        hosted = HostedNode(self, cls, params, name)
+        self.nodes.append(hosted)
+        hosted.wiring.connect(
+            functools.partial(self._subscribe, hosted), functools.partial(self._advertise, hosted)
+        )
+        self._routes = {
+            (h.name, topic): [r for r in self.nodes if r is not h and topic in r.handlers]
+            for h in self.nodes
+            for topic in h.publishers
+        }
+        self._exiting = [h for h in self.nodes if h.wiring.exit_when_done]
+        return hosted
+
+    def _subscribe(self, hosted: HostedNode, topic: str, handler: Callable[[Any], None]) -> None:
+        node = hosted.node
+        hosted.handlers[topic] = handler
+        hosted.subscriptions[topic] = self.bus.subscribe(
+            topic,
+            handler,
+            raw=hosted.wiring.raw,
+            depth=hosted.wiring.subscription_depth,
+            screen=lambda nbytes: node.accepts_payload(topic, nbytes),
+            on_undecodable=lambda exc: node.undecodable(topic, exc),
+            # what rclcpp does with intra-process delivery, and what keeps a node from its
+            # own publications (the policy publishes and reads /aod/episode): the readers do
+            # not match this participant's writers, so the match counts are of other
+            # processes' endpoints
+            ignore_local=True,
+            node=hosted.name,
+        )
+
+    def _advertise(self, hosted: HostedNode, topic: str) -> None:
+        hosted.publishers[topic] = self.bus.publisher(topic, node=hosted.name)
+
+    def _local_peers(self, hosted: HostedNode, topic: str, kind: str) -> int:
+        if kind == 'pub':
+            return len(self._routes.get((hosted.name, topic), ()))
+        return sum(topic in h.publishers for h in self.nodes if h is not hosted)
+
+    def _publish(self, hosted: HostedNode, topic: str, msg: Any) -> None:
+        pub = hosted.publishers[topic]
+        if self._routes[(hosted.name, topic)]:
+            self._local.append((hosted, topic, msg))
+            if pub.matched() == 0:  # nobody outside the process: no serialisation, no write
+                return
+        pub.publish(msg)
+
+    def _matched(self, hosted: HostedNode, kind: str, topic: str) -> int:
+        endpoint = (hosted.publishers if kind == 'pub' else hosted.subscriptions).get(topic)
+        remote = 0 if endpoint is None else endpoint.matched()
+        return remote + self._local_peers(hosted, topic, kind)
+
+    def _deliver(self) -> int:
+        """Hand the intra-process messages queued so far to their subscribers (not those their
+        handlers publish: the next round takes those); how many were handed."""
+        handed = 0
+        for _ in range(len(self._local)):
+            sender, topic, msg = self._local.popleft()
+            payload: bytes | None = None
+            for h in self._routes[(sender.name, topic)]:
+                handler = h.handlers[topic]
+                if h.wiring.raw:
+                    if payload is None:
+                        payload = encode(msg, sender.publishers[topic].typename)
+                    if not h.node.accepts_payload(topic, len(payload)):
+                        continue  # the node's guard counted and logged it
+                    handler(payload)
+                else:
+                    handler(msg)
+                handed += 1
+        self.intra_process += handed
+        return handed
+
+    def _settle(self) -> int:
+        """One round: deliver what is queued in process, then flush every node; how many
+        messages were handed.
+
+        One round, not until nothing is queued: in a container that holds the whole loop
+        (server, detector and policy), each view's messages lead to the next view's, and the
+        ticks and DDS must get their turn between views.
+        """
+        handed = self._deliver()
+        for h in self.nodes:
+            h.node.flush()
+        return handed
+
+    def spin_some(self, timeout: float = 0.0) -> int:
+        """One round of the loop, without ticks: wait up to ``timeout`` seconds for DDS samples
+        (not at all while in-process messages are queued) and run their callbacks, then hand
+        the queued in-process messages over and flush every node.
+
+        :param timeout: seconds.
+        :return: DDS samples and in-process messages handed to handlers.
+        """
+        got = self.bus.spin_once(0.0 if self._local else max(timeout, 0.0))
+        return got + self._settle()
+
+    @property
+    def done(self) -> bool:
+        """Whether the container should stop: every node that exits when done is done (and
+        there is one)."""
+        exiting = self._exiting
+        return bool(exiting) and all(h.node.finished for h in exiting)
+
+    def report_losses(self) -> None:
+        """Hand the DDS loss counts that grew to every hosted node."""
+        for h in self.nodes:
+            h.report_losses()
+
+    def log_matches(self) -> None:
+        """Log changes in the subscriptions' match counts (at most every :data:`_MATCH_CHECK_S`;
+        see :meth:`HostedNode.log_matches`)."""
+        now = time.monotonic()
+        if now < self._match_check_at:
+            return
+        self._match_check_at = now + _MATCH_CHECK_S
+        for h in self.nodes:
+            h.log_matches()
 
     def stop(self) -> None:
         """Make :meth:`spin` return (thread- and signal-safe)."""
@@ -174,48 +339,90 @@ class NodeRun:
 
     def spin(self) -> None:
         """Run callbacks and ticks until :meth:`stop`, or the schedule is done."""
-        node = self.node
-        period = float(node.tick_period_s)
-        tick_at = time.monotonic()  # the first tick at once, then one every period
+        now = time.monotonic()
+        for h in self.nodes:  # the first tick at once, then one every period
+            h.tick_at = now
         while not self._stop.is_set():
             now = time.monotonic()
-            if now >= tick_at:
-                # ticks and the middleware's loss counts on the node's period, as rclpy's
-                # timer calls them, not after every wake-up: each status query is a C call
-                # through ctypes, and a busy node wakes thousands of times a second
-                tick_at = now + period
-                node.tick()
-                self.report_losses()
-                if self.wiring.done:
-                    break
-            self.bus.spin_once(max(tick_at - time.monotonic(), 0.0))
+            for h in self.nodes:
+                if now >= h.tick_at:
+                    # ticks and the middleware's loss counts on the node's period, as rclpy's
+                    # timer calls them, not after every wake-up: each status query is a C
+                    # call through ctypes, and a busy node wakes thousands of times a second
+                    h.tick_at = now + float(h.node.tick_period_s)
+                    h.node.tick()
+                    h.report_losses()
+            if self.done:
+                break
+            self.spin_some(min(h.tick_at for h in self.nodes) - time.monotonic())
             if self._stop.is_set():
                 break
-            node.flush()
             self.log_matches()
-            if self.wiring.done:
+            if self.done:
                 break
 
     def close(self) -> None:
-        """Take what is still queued, close the node, flush the publishers, close the bus."""
+        """Take what is still queued, close the nodes (the policy first, the recorder last),
+        flush the publishers, close the bus."""
         try:
             # The recorder must not lose what already arrived. The first call may only take
             # the interrupt's guard condition, hence "i > 0".
             for i in range(100):
-                if not self.bus.spin_once(0.0) and i > 0:
+                if not self.spin_some() and not self._local and i > 0:
                     break
             self.report_losses()
-            self.node.close()
+            for h in sorted(self.nodes, key=lambda h: _STOP_RANK.get(type(h.node).NAME, 1)):
+                h.node.close()
+                for _ in range(100):  # what closing published (an ABORTED event) reaches the
+                    if not self._local:  # others, and what they publish in turn
+                        break
+                    self._settle()
             deadline = time.monotonic() + _FLUSH_S
-            for pub in self.publishers.values():
-                try:
-                    acked = pub.flush(max(deadline - time.monotonic(), 0.01))
-                except AttributeError:  # cyclonedds-python 11 raises this on a timeout
-                    acked = False
-                if not acked:  # e.g. a reader of a killed process that has not expired yet
-                    self.log.warning(f'not every reader acknowledged {pub.topic} in time')
+            for h in self.nodes:
+                for pub in h.publishers.values():
+                    try:
+                        acked = pub.flush(max(deadline - time.monotonic(), 0.01))
+                    except AttributeError:  # cyclonedds-python 11 raises this on a timeout
+                        acked = False
+                    if not acked:  # e.g. a reader of a killed process that has not expired
+                        self.log.warning(f'not every reader acknowledged {pub.topic} in time')
         finally:
             self.bus.close()
+
+
+class NodeRun(ComponentContainer):
+    """One node's logic wired to a bus (a container of one); :meth:`spin` runs it. Made by
+    :func:`run_node`.
+
+    :param cls: the logic class.
+    :param params: its parameters.
+    :param bus: an open bus (closed by :meth:`close`), named like the node.
+    """
+
+    def __init__(self, cls: type[NodeLogic], params: Any, bus: Bus) -> None:
+        super().__init__(bus)
+        self.hosted = self.add(cls, params)
+        """The node."""
+
+    @property
+    def node(self) -> NodeLogic:
+        """The node's logic."""
+        return self.hosted.node
+
+    @property
+    def wiring(self) -> Wiring:
+        """The node's wiring."""
+        return self.hosted.wiring
+
+    @property
+    def publishers(self) -> dict[str, Publisher]:
+        """Relative topic -> the node's DDS writer."""
+        return self.hosted.publishers
+
+    @property
+    def subscriptions(self) -> dict[str, Subscription]:
+        """Relative topic -> the node's DDS reader."""
+        return self.hosted.subscriptions
 
 
 def run_node(
@@ -237,13 +444,44 @@ def run_node(
     :param handle_signals: install SIGINT / SIGTERM handlers (main thread only).
     :return: the exit status (0).
     """
-    cls = node_class(kind)
-    name = node_name or cls.NAME
+    return run_container(
+        [(kind, params, node_name)],
+        namespace=namespace,
+        domain_id=domain_id,
+        handle_signals=handle_signals,
+    )
+
+
+def run_container(
+    nodes: Sequence[tuple[str, Any, str | None]],
+    *,
+    namespace: str = NAMESPACE,
+    domain_id: int | None = None,
+    handle_signals: bool = True,
+) -> int:
+    """Run nodes in one process (a :class:`ComponentContainer`) until SIGINT / SIGTERM, or
+    until every node with ``exit_when_done`` is done.
+
+    :param nodes: ``(kind, parameters, name)`` of each node; ``None`` names it by its class.
+    :param namespace: the namespace of their topics.
+    :param domain_id: the DDS domain; ``ROS_DOMAIN_ID`` by default.
+    :param handle_signals: install SIGINT / SIGTERM handlers (main thread only).
+    :return: the exit status (0).
+    :raises ValueError: for no node, or two of one name.
+    """
+    if not nodes:
+        raise ValueError('a container needs at least one node')
+    classes = [node_class(kind) for kind, _params, _name in nodes]
+    names = [name or cls.NAME for cls, (_k, _p, name) in zip(classes, nodes)]
+    if len(set(names)) < len(names):
+        raise ValueError(f'two nodes of one name in {names}: give them --name')
     if domain_id is not None:
         os.environ['ROS_DOMAIN_ID'] = str(domain_id)  # what the policy's journal is keyed by
-    bus = Bus(name, namespace=namespace, domain_id=domain_id)
+    bus = Bus(names[0], namespace=namespace, domain_id=domain_id)
+    run = ComponentContainer(bus)
     try:
-        run = NodeRun(cls, params, bus)
+        for cls, (_kind, params, _name), name in zip(classes, nodes, names):
+            run.add(cls, params, name)
     except BaseException:
         bus.close()
         raise
@@ -251,7 +489,15 @@ def run_node(
     if handle_signals:
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, lambda *_: run.stop())
-    run.log.info(f'{name} up on domain {bus.domain_id}, namespace {bus.namespace}')
+    for name in names:
+        logging.getLogger(f'bilinear_aod.node.{name}').info(
+            f'{name} up on domain {bus.domain_id}, namespace {bus.namespace}'
+            + (
+                f' (in one process with {", ".join(n for n in names if n != name)})'
+                if len(names) > 1
+                else ''
+            )
+        )
     started = time.monotonic()
     try:
         run.spin()
@@ -263,8 +509,9 @@ def run_node(
                 signal.signal(sig, handler)
     # The wake-up count is the logical idle check: data, ticks and the Ctrl-C bound only; the
     # process's CPU time (start-up included) says where a busy graph's time goes.
+    intra = f', {run.intra_process} messages handed over in process' if len(names) > 1 else ''
     run.log.info(
-        f'{name} stopped after {time.monotonic() - started:.1f} s and {bus.wakeups} wakeups; '
-        f'{time.process_time():.2f} s of CPU in all'
+        f'{", ".join(names)} stopped after {time.monotonic() - started:.1f} s and '
+        f'{bus.wakeups} wakeups{intra}; {time.process_time():.2f} s of CPU in all'
     )
     return 0

@@ -191,6 +191,12 @@ class PolicyParams(InputLimits):
     against PyTorch, else PyTorch), ``onnxruntime`` or ``eager`` (PyTorch)."""
     torch_threads: int = 1
     """Torch CPU threads (0: torch's default)."""
+    decide_early: bool = True
+    """Compute the decision on a view as soon as its image and viewpoint are here, while the
+    detector works on the same view in its own process (for observations of the image alone:
+    MAP, MOP1). Off where the detector runs in this node's process and thread (a component
+    container, ``--compose``): there nothing overlaps, and the decision on a view that
+    identifies the target would be computed for nothing."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -273,7 +279,11 @@ class PolicyNode(NodeLogic):
         self.policy_name = params.policy_name or self.behaviour.name
         prepare = getattr(self.behaviour, 'prepare', None)
         self._prepare: Callable[[np.ndarray], None] | None = (
-            prepare if needs_observation(self.behaviour) and not self.n_box_channels else None
+            prepare
+            if params.decide_early
+            and needs_observation(self.behaviour)
+            and not self.n_box_channels
+            else None
         )
         """Computes a decision ahead (:meth:`QPolicy.prepare`) where the observation is the
         image alone, so that it overlaps the detector's work on the same view."""

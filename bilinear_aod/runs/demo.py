@@ -1,4 +1,4 @@
-"""The demo run: the whole graph as four processes on a dataset, and its report.
+"""The demo run: the whole graph on a dataset (four processes, or two with --compose), and its report.
 
 :func:`run_demo` generates the synthetic scenes if they are not there
 (:func:`ensure_dataset`), runs :func:`~bilinear_aod.runs.graph_runs.run_graph` with the shipped
@@ -26,7 +26,7 @@ from bilinear_aod.nodes.errors import MissingCheckpointError
 from bilinear_aod.nodes.guard import session_of
 from bilinear_aod.nodes.policy import SHIPPED_CHECKPOINT
 from bilinear_aod.paths import default_data_dir
-from bilinear_aod.runs.graph_runs import new_bag_path, run_graph
+from bilinear_aod.runs.graph_runs import layout, new_bag_path, run_graph
 from bilinear_aod.scenes.dataset import load_dataset
 from bilinear_aod.scenes.synth import GENERATOR_VERSION, SynthConfig, generate_dataset
 
@@ -88,6 +88,7 @@ def run_demo(
     bags: Path = Path('bags'),
     quiet: bool = False,
     namespace: str = NAMESPACE,
+    compose: bool = False,
 ) -> dict[str, Any]:
     """Run the demo and return its report (what ``--json`` prints).
 
@@ -116,8 +117,9 @@ def run_demo(
         scenes={'data': str(root.resolve())},
         policy=policy,
         say=lambda text: _say(quiet, text),
-        running=f'running {behaviour} on the {split} scenes over four processes ...',
+        running=f'running {behaviour} on the {split} scenes over {layout(compose)} ...',
         namespace=namespace,
+        compose=compose,
     )
     domain, logs, elapsed, own = run.domain, run.logs, run.seconds, run.policy_summary
     sessions: dict[str, list[Any]] = {}

@@ -3,7 +3,9 @@
 :func:`run_graph` is the one code path: it starts the episode recorder, the viewpoint server,
 the detector stub and the policy as ``bilinear-aod node`` processes on one DDS domain
 (:class:`~bilinear_aod.graph.launch.GraphLauncher`), waits for the policy's schedule to end,
-stops them in order and reports. ``bilinear-aod demo`` runs it on a dataset folder;
+stops them in order and reports; with ``compose`` the server, the detector and the policy
+share one process (a :class:`~bilinear_aod.graph.runner.ComponentContainer`). ``bilinear-aod
+demo`` runs it on a dataset folder;
 
 - :func:`replay` runs it with every node on a *scene bag* (``source=bag``: no BOP folder),
   one episode from every start view of the bag's scenes, and compares the episodes the bag
@@ -42,6 +44,7 @@ __all__ = [
     'GraphRunError',
     'collect',
     'compare_episodes',
+    'layout',
     'new_bag_path',
     'replay',
     'run_graph',
@@ -118,6 +121,7 @@ def run_graph(
     say: Callable[[str], None] | None = None,
     running: str = '',
     namespace: str = NAMESPACE,
+    compose: bool = False,
 ) -> GraphRun:
     """Run the four nodes until the policy's schedule is done; record the bag.
 
@@ -134,6 +138,9 @@ def run_graph(
     :param running: the line said once the nodes are started.
     :param namespace: the graph's namespace: every node and topic under it (``/robot1``:
         ``/robot1/image``...), recorded as such.
+    :param compose: run the viewpoint server, the detector and the policy in one process
+        with intra-process delivery (:class:`~bilinear_aod.graph.runner.ComponentContainer`;
+        the recorder in its own, still over DDS); default: four processes.
     :return: what was run.
     :raises GraphRunError: when the bag exists, the pinned domain carries another graph under
         the namespace, or a node exits with an error.
@@ -158,13 +165,22 @@ def run_graph(
     started = time.monotonic()
     with GraphLauncher(dom, logs, namespace=namespace) as graph:
         graph.start('recorder', {'output': str(bag.resolve())})
-        graph.start('viewpoint-server', {k: v for k, v in scenes.items() if k in _SERVER})
-        graph.start('detector', dict(scenes))
-        graph.start('policy', policy_params)
+        nodes = {
+            'viewpoint-server': {k: v for k, v in scenes.items() if k in _SERVER},
+            'detector': dict(scenes),
+            # in one thread with the detector, a decision ahead overlaps nothing
+            'policy': {'decide_early': False, **policy_params} if compose else policy_params,
+        }
+        if compose:
+            graph.compose(nodes)
+        else:
+            for kind, params in nodes.items():
+                graph.start(kind, params)
         if running:
             tell(running)
         while graph.wait('policy', 0.5) is None:
-            dead = [n for n in graph.nodes.values() if n.kind != 'policy' and not n.alive()]
+            policy_proc = graph.nodes['policy'].proc
+            dead = [n for n in graph.nodes.values() if n.proc is not policy_proc and not n.alive()]
             if dead:
                 graph.stop()
                 raise GraphRunError(
@@ -185,6 +201,13 @@ def run_graph(
 
 
 _SERVER = ('source', 'data', 'scene_bag', 'frame_id')
+
+
+def layout(compose: bool) -> str:
+    """How the nodes run, in words, for progress lines: ``four processes`` or ``two ...``."""
+    return 'two processes (server, detector and policy in one)' if compose else 'four processes'
+
+
 """The parameters of ``scenes`` the viewpoint server takes."""
 
 
@@ -250,6 +273,7 @@ def replay(
     domain: int | None = None,
     quiet: bool = False,
     namespace: str = NAMESPACE,
+    compose: bool = False,
 ) -> dict[str, Any]:
     """Evaluate a policy through the four node processes on the scenes of a scene bag.
 
@@ -270,6 +294,7 @@ def replay(
     :param domain: the DDS domain (default: ``ROS_DOMAIN_ID`` or a free one).
     :param quiet: no progress output.
     :param namespace: the graph's namespace (see :func:`run_graph`).
+    :param compose: three nodes in one process (see :func:`run_graph`).
     :return: the report (what ``--json`` prints).
     :raises GraphRunError: for a missing checkpoint or a failed node.
     :raises SceneBagError: for a scene bag without ground truth.
@@ -307,9 +332,10 @@ def replay(
         policy=policy,
         domain=domain,
         say=tell,
-        running=f'replaying {behaviour} on {len(ids)} scenes of {scene_bag} over four '
-        'processes ...',
+        running=f'replaying {behaviour} on {len(ids)} scenes of {scene_bag} over '
+        f'{layout(compose)} ...',
         namespace=namespace,
+        compose=compose,
     )
     got = sorted(iter_episodes(bag, images=False, namespace=namespace), key=lambda e: e.episode_id)
     stats = episode_stats(got)
@@ -419,6 +445,7 @@ def collect(
     domain: int | None = None,
     quiet: bool = False,
     namespace: str = NAMESPACE,
+    compose: bool = False,
 ) -> dict[str, Any]:
     """Record behaviour episodes through the four node processes (seeded random schedule).
 
@@ -437,6 +464,7 @@ def collect(
     :param domain: the DDS domain.
     :param quiet: no progress output.
     :param namespace: the graph's namespace (see :func:`run_graph`).
+    :param compose: three nodes in one process (see :func:`run_graph`).
     :return: the report (what ``--json`` prints).
     :raises GraphRunError: for a missing checkpoint, bad settings or a failed node.
     """
@@ -473,8 +501,9 @@ def collect(
         say=_say(quiet),
         running=f'collecting {episodes} episodes of {behaviour}'
         + (f' (epsilon {epsilon:g})' if epsilon else '')
-        + f' on the {split} scenes over four processes ...',
+        + f' on the {split} scenes over {layout(compose)} ...',
         namespace=namespace,
+        compose=compose,
     )
     eps = list(iter_episodes(bag, images=False, namespace=namespace))
     stats = episode_stats(eps)

@@ -1,0 +1,208 @@
+"""Several nodes in one process: intra-process delivery, DDS beside it, the node verb."""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Any, ClassVar
+
+from conftest import private_domain
+from cyclonedds.core import Policy, Qos
+from cyclonedds.sub import DataReader
+from cyclonedds.topic import Topic
+import pytest
+
+from bilinear_aod.graph import dds, types
+from bilinear_aod.graph.runner import ComponentContainer
+from bilinear_aod.interfaces import messages as m
+from bilinear_aod.interfaces.codec import decode, encode
+from bilinear_aod.nodes import NodeLogic, Ports
+
+NEXT_VIEW = 'bilinear_aod_interfaces/msg/NextView'
+
+
+class _Talker(NodeLogic):
+    """Publishes a NextView on each :meth:`say`, and listens to the topic itself."""
+
+    NAME = 'talker'
+    PUBLISHES: ClassVar[tuple[str, ...]] = ('next_view',)
+
+    def __init__(self, params: Any, ports: Ports) -> None:
+        super().__init__(params, ports)
+        self.heard: list[Any] = []
+        self.said: list[Any] = []
+
+    def subscriptions(self) -> dict[str, Any]:
+        return {'next_view': self.heard.append}
+
+    def say(self, step: int) -> Any:
+        msg = m.next_view(
+            1_000 + step, episode_id='e-1', step=step, scene_id='000001', current_index=0,
+            action_id=0, direction=0, step_size=1, requested_index=1,
+        )  # fmt: skip
+        self.said.append(msg)
+        self.publish('next_view', msg)
+        return msg
+
+
+class _Listener(NodeLogic):
+    NAME = 'listener'
+
+    def __init__(self, params: Any, ports: Ports) -> None:
+        super().__init__(params, ports)
+        self.heard: list[Any] = []
+        self.flushes = 0
+
+    def subscriptions(self) -> dict[str, Any]:
+        return {'next_view': self.heard.append}
+
+    def flush(self) -> None:
+        self.flushes += 1
+
+
+class _RawListener(_Listener):
+    NAME = 'raw_listener'
+    RAW = True
+
+
+@pytest.fixture
+def container() -> Any:
+    bus = dds.Bus('talker', domain_id=private_domain(), discovery_range='LOCALHOST')
+    run = ComponentContainer(bus)
+    try:
+        yield run
+    finally:
+        run.close()
+
+
+def _nodes(run: ComponentContainer) -> tuple[_Talker, _Listener, _RawListener]:
+    talker = run.add(_Talker, None).node
+    listener = run.add(_Listener, None).node
+    raw = run.add(_RawListener, None).node
+    assert isinstance(talker, _Talker) and isinstance(listener, _Listener)
+    assert isinstance(raw, _RawListener)
+    return talker, listener, raw
+
+
+def test_hosted_nodes_get_each_others_messages_as_objects_and_never_their_own(
+    container: ComponentContainer,
+) -> None:
+    talker, listener, raw = _nodes(container)
+    sent = [talker.say(step) for step in range(3)]
+    assert listener.heard == [] and container.spin_some() == 6
+    assert all(got is want for got, want in zip(listener.heard, sent, strict=True))
+    assert raw.heard == [encode(msg, NEXT_VIEW) for msg in sent]
+    assert decode(raw.heard[0], NEXT_VIEW).step == 0
+    assert talker.heard == []  # a node never gets its own publications
+    assert listener.flushes == 1 and container.intra_process == 6
+    # with no reader outside the process nothing went to DDS
+    assert container.nodes[0].publishers['next_view'].published == 0
+
+
+class _Echo(_Talker):
+    """Answers each NextView with the next step, on the same topic."""
+
+    NAME = 'echo'
+
+    def subscriptions(self) -> dict[str, Any]:
+        return {'next_view': self._answer}
+
+    def _answer(self, msg: Any) -> None:
+        self.heard.append(msg)
+        self.say(int(msg.step) + 1)
+
+
+def test_what_a_handler_publishes_is_handed_over_in_the_next_round(
+    container: ComponentContainer,
+) -> None:
+    talker = container.add(_Talker, None).node
+    echo = container.add(_Echo, None).node
+    assert isinstance(talker, _Talker) and isinstance(echo, _Echo)
+    talker.say(0)
+    # one round hands over what was queued before it: the echo's answer waits, so that a
+    # loop of nodes (server, detector, policy) leaves the ticks and DDS their turn
+    assert container.spin_some() == 1
+    assert [x.step for x in echo.heard] == [0] and talker.heard == []
+    assert container.spin_some() == 1
+    assert [x.step for x in talker.heard] == [1] and len(echo.heard) == 1  # not its own
+    assert container.spin_some() == 0
+
+
+def test_match_counts_add_the_hosted_peers_to_the_remote_ones(
+    container: ComponentContainer,
+) -> None:
+    _nodes(container)
+    talker, listener = container.nodes[0], container.nodes[1]
+    assert talker.node.ports.matched('pub', 'next_view') == 2  # listener and raw_listener
+    assert listener.node.ports.matched('sub', 'next_view') == 1  # the talker
+    assert listener.node.ports.matched('sub', 'image') == 0
+    with dds.Bus('outsider', domain_id=container.bus.domain_id, discovery_range='LOCALHOST') as b:
+        got: list[Any] = []
+        reader = b.subscribe('next_view', got.append)
+        assert talker.publishers['next_view'].wait_for_subscribers(1, 30)
+        assert talker.node.ports.matched('pub', 'next_view') == 3
+        msg = talker.node.say(7)  # type: ignore[attr-defined]
+        assert reader.wait_for_publishers(1, 30)
+        deadline = time.monotonic() + 30
+        while not got and time.monotonic() < deadline:
+            b.spin_once(0.1)
+        container.spin_some()
+        # the reader outside got a copy over DDS, the hosted ones the object
+        assert [g.step for g in got] == [7] and got[0] is not msg
+        assert container.nodes[1].node.heard == [msg]  # type: ignore[attr-defined]
+        assert talker.publishers['next_view'].published == 1
+
+
+def test_the_participant_announces_every_hosted_node(container: ComponentContainer) -> None:
+    _nodes(container)
+    info_type = 'rmw_dds_common/msg/ParticipantEntitiesInfo'
+    participant = container.bus._participant
+    topic = Topic(participant, 'ros_discovery_info', types.idl_struct(info_type))
+    qos = Qos(
+        Policy.Reliability.Reliable(0),
+        Policy.Durability.TransientLocal,
+        Policy.History.KeepLast(1),
+    )
+    reader = DataReader(participant, topic, qos)
+    latest = None
+    deadline = time.monotonic() + 5
+    while latest is None and time.monotonic() < deadline:
+        taken = reader.take(N=10)
+        latest = types.from_idl(taken[-1], info_type) if taken else None
+        time.sleep(0.05)
+    assert latest is not None
+    announced = {n.node_name: n for n in latest.node_entities_info_seq}
+    assert list(announced) == ['talker', 'listener', 'raw_listener']
+    talker, listener = container.nodes[0], container.nodes[1]
+    assert [bytes(g.data) for g in announced['talker'].writer_gid_seq] == [
+        talker.publishers['next_view'].gid
+    ]
+    assert [bytes(g.data) for g in announced['listener'].reader_gid_seq] == [
+        listener.subscriptions['next_view'].gid
+    ]
+    assert list(announced['listener'].writer_gid_seq) == []
+
+
+def test_two_nodes_of_one_name_are_refused(container: ComponentContainer) -> None:
+    assert container.add(_Listener, None).name == 'talker'  # the first is named as the bus
+    container.add(_Listener, None)
+    with pytest.raises(ValueError, match="named 'listener'"):
+        container.add(_Listener, None)
+    with pytest.raises(ValueError, match='hosts no node'):
+        container.bus.publisher('image', node='nobody')
+
+
+def test_the_node_verb_takes_several_kinds(capsys: pytest.CaptureFixture[str]) -> None:
+    from bilinear_aod.cli import main
+
+    assert main(['node', 'detector', 'policy', '--list-params', '--json']) == 0
+    listed = json.loads(capsys.readouterr().out)
+    assert [e['node'] for e in listed] == ['detector_stub', 'policy']
+    assert main(['node', 'detector', 'policy', '--name', 'x']) == 2
+    assert 'say which: --name KIND=NAME' in capsys.readouterr().err
+    assert main(['node', 'detector', 'policy', '--name', 'recorder=x']) == 2
+    assert "'recorder' is not among the kinds" in capsys.readouterr().err
+    assert main(['node', 'detector', 'policy', '-p', 'episdoes=3']) == 2
+    assert 'none of detector, policy has it' in capsys.readouterr().err
+    assert main(['node', 'policy', 'policy']) == 2
+    assert 'a kind given twice' in capsys.readouterr().err
