@@ -1,16 +1,18 @@
-"""Replay evaluation throughput: a policy through the four node processes vs in-process.
+"""Replay evaluation throughput: a policy through the node graph vs in-process.
 
 Both evaluate the shipped bilinear MAP checkpoint greedily from every start view of the same
-cached synthetic scenes, read from the same scene bag. Ours is ``bilinear-aod replay``
-(viewpoint server, detector stub, policy and recorder as separate processes over Cyclone DDS,
-the episodes recorded); its time is the policy's own ``running_s``, from its first episode's
-start to its schedule's end (process start-up and discovery left out). The peer is
-:func:`bilinear_aod.evaluate.evaluate` in one process on the scene bag's scenes. Both give the
-same episodes (the replay compares them one by one when asked; here it is timed alone).
+cached synthetic scenes, read from the same scene bag. Ours is ``bilinear-aod replay``, the
+episodes recorded, in both layouts: ``--compose`` (viewpoint server, detector stub and policy
+in one process with intra-process delivery, the recorder in its own over Cyclone DDS; the
+row with the goal) and four processes over Cyclone DDS (the default). Its time is the policy's
+own ``running_s``, from its first episode's start to its schedule's end (process start-up and
+discovery left out). The peer is :func:`bilinear_aod.evaluate.evaluate` in one process on the
+scene bag's scenes. All give the same episodes (the replay compares them one by one when
+asked; here it is timed alone). Each repetition runs the three one after the other.
 
-The note gives each node's CPU time per view while running (each node logs its process's CPU
-time at exit; a one-episode replay's is taken off as start-up), beside in-process evaluation's
-time per view: what the graph spends where, on the two cores it shares.
+The note gives each process's CPU time per view while running (each logs its CPU time at
+exit; a one-episode replay's is taken off as start-up), beside in-process evaluation's time
+per view: what the graph spends where, on the two cores it shares.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ COMMAND = 'bilinear-aod bench --only replay_eval'
 
 _CPU_LINE = re.compile(r'([\d.]+) s of CPU in all')
 _NODES = ('policy', 'episode_recorder', 'detector_stub', 'viewpoint_server')
+"""The log files: one per process (a composed run's container logs as viewpoint_server)."""
 
 
 def _node_cpu(logs: Path) -> dict[str, float]:
@@ -44,8 +47,10 @@ def _node_cpu(logs: Path) -> dict[str, float]:
     return out
 
 
-def _graph_run(scene_bag: Path, episodes: int = 0) -> tuple[dict[str, object], dict[str, float]]:
-    """One replay through the graph: the policy's summary and each node's CPU seconds."""
+def _graph_run(
+    scene_bag: Path, episodes: int = 0, *, compose: bool = False
+) -> tuple[dict[str, object], dict[str, float]]:
+    """One replay through the graph: the policy's summary and each process's CPU seconds."""
     from bilinear_aod.runs.graph_runs import replay
 
     with tempfile.TemporaryDirectory() as work:
@@ -56,6 +61,7 @@ def _graph_run(scene_bag: Path, episodes: int = 0) -> tuple[dict[str, object], d
             quiet=True,
             out=Path(work) / 'bag',
             bags=Path(work),
+            compose=compose,
         )
         return report['policy_summary'], _node_cpu(Path(report['logs']))
 
@@ -105,45 +111,67 @@ def run(scale: Scale, cache: Path) -> list[Row]:
     if not (scene_bag / 'metadata.yaml').is_file():
         write_scene_bag(BopSceneSource(dataset), scene_bag, dataset=dataset)
     reps = pick(scale, 1, 3, 3)
-    graph_rate, local_rate, episodes = [], [], 0
-    cpu_runs: list[dict[str, float]] = []
-    views: list[int] = []
+    layouts = {'composed': True, 'four processes': False}
+    rates: dict[str, list[float]] = {k: [] for k in layouts}
+    cpu_runs: dict[str, list[dict[str, float]]] = {k: [] for k in layouts}
+    views: dict[str, list[int]] = {k: [] for k in layouts}
+    local_rate, episodes = [], 0
     for _ in range(reps):
-        summary, cpu = _graph_run(scene_bag)
-        episodes = int(summary['episodes'])  # type: ignore[call-overload]
-        graph_rate.append(episodes / float(summary['running_s']))  # type: ignore[arg-type]
-        cpu_runs.append(cpu)
-        views.append(int(summary['latency_s']['request_to_view']['n']))  # type: ignore[index]
+        for name, compose in layouts.items():
+            summary, cpu = _graph_run(scene_bag, compose=compose)
+            episodes = int(summary['episodes'])  # type: ignore[call-overload]
+            rates[name].append(episodes / float(summary['running_s']))  # type: ignore[arg-type]
+            cpu_runs[name].append(cpu)
+            views[name].append(int(summary['latency_s']['request_to_view']['n']))  # type: ignore[index]
         seconds, n = _in_process_s(scene_bag, SHIPPED_CHECKPOINT)
         local_rate.append(n / seconds)
-    # each node's CPU per view while running: a whole run's less a one-episode run's (not at
-    # the tiny scale, whose runs are mostly start-up)
-    per_view: dict[str, float] = {}
-    if scale != 'tiny':
-        _, startup = _graph_run(scene_bag, episodes=1)
-        per_view = {
-            node: float(
-                np.median([(c[node] - startup[node]) / v for c, v in zip(cpu_runs, views)])
-            )
-            for node in _NODES
-            if node in startup and all(node in c for c in cpu_runs)
-        }
-    cpu_note = ', '.join(f'{node} {1e3 * s:.2f}' for node, s in per_view.items()) or 'not measured'
-    return [
-        Row(
-            NAME,
-            'replay evaluation throughput, shipped bilinear MAP policy, every start view',
-            float(np.median(graph_rate)),
-            'in-process evaluate, same scenes',
-            float(np.median(local_rate)),
-            'episodes/s',
-            higher_is_better=True,
-            command=COMMAND,
-            goal=0.5,
-            note=f'{episodes} episodes on {n_scenes} scenes of 64 px, {reps} runs each; the '
-            'graph records every message; CPU per view while running (ms, a whole run less a '
-            f'one-episode run): {cpu_note}; in-process '
-            f'{1e3 / float(np.median(local_rate)) * episodes / float(np.median(views)):.2f} ms '
-            'per view',
+    local = float(np.median(local_rate))
+    in_process_ms = 1e3 / local * episodes / float(np.median(views['composed']))
+    rows = []
+    for name, compose in layouts.items():
+        # each process's CPU per view while running: a whole run's less a one-episode run's
+        # (not at the tiny scale, whose runs are mostly start-up)
+        per_view: dict[str, float] = {}
+        if scale != 'tiny':
+            _, startup = _graph_run(scene_bag, episodes=1, compose=compose)
+            per_view = {
+                node: float(
+                    np.median(
+                        [
+                            (c[node] - startup[node]) / v
+                            for c, v in zip(cpu_runs[name], views[name])
+                        ]
+                    )
+                )
+                for node in _NODES
+                if node in startup and all(node in c for c in cpu_runs[name])
+            }
+        label = {'viewpoint_server': 'server + detector + policy'} if compose else {}
+        cpu_note = (
+            ', '.join(f'{label.get(node, node)} {1e3 * s:.2f}' for node, s in per_view.items())
+            or 'not measured'
         )
-    ]
+        what = (
+            'viewpoint server, detector and policy in one process (--compose), the recorder in '
+            'its own'
+            if compose
+            else 'four processes (the default)'
+        )
+        rows.append(
+            Row(
+                NAME,
+                f'replay evaluation throughput, shipped bilinear MAP policy, every start view: '
+                f'{what}',
+                float(np.median(rates[name])),
+                'in-process evaluate, same scenes',
+                local,
+                'episodes/s',
+                higher_is_better=True,
+                command=COMMAND,
+                goal=0.5 if compose else None,
+                note=f'{episodes} episodes on {n_scenes} scenes of 64 px, {reps} runs each; the '
+                'graph records every message; CPU per view while running (ms, a whole run less '
+                f'a one-episode run): {cpu_note}; in-process {in_process_ms:.2f} ms per view',
+            )
+        )
+    return rows

@@ -803,7 +803,8 @@ class Bus:
             left = self.max_block if deadline is None else deadline - time.monotonic()
             triggered = self._waitset.wait(duration(seconds=min(max(left, 0.0), self.max_block)))
             self.wakeups += 1
-            if self._guard.take():
+            # the guard can only be set when something triggered (one C call less a round)
+            if triggered and self._guard.take():
                 return 0
             if triggered:
                 handled = 0

@@ -271,14 +271,16 @@ def detection(
     object_ids: Sequence[int],
     scores: Sequence[float],
     identified: Sequence[bool],
-    boxes: Sequence[Sequence[float]],
+    boxes: Sequence[Any],
     threshold: float,
     frame_id: str = 'camera',
 ) -> Any:
     """A ``Detection``: one entry per object annotated at the view.
 
+    :param boxes: per object, ``(cx, cy, w, h, angle_deg)`` or an ``OrientedBox`` message.
     :return: the message.
     """
+    box_type = _types()[OUR_TYPES + 'OrientedBox']
     return _types()[OUR_TYPES + 'Detection'](
         header=header(stamp, frame_id),
         episode_id=episode_id,
@@ -288,7 +290,7 @@ def detection(
         object_ids=np.asarray(object_ids, dtype=np.uint16).reshape(-1),
         scores=np.asarray(scores, dtype=np.float32).reshape(-1),
         identified=np.asarray(identified, dtype=bool).reshape(-1),
-        boxes=[oriented_box(b) for b in boxes],
+        boxes=[b if isinstance(b, box_type) else oriented_box(b) for b in boxes],
         threshold=float(threshold),
     )
 

@@ -14,7 +14,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from bilinear_aod.detection import DetectorConfig, DetectorStub
+import numpy as np
+
+from bilinear_aod.detection import DetectorConfig, DetectorStub, ObjectDetection
 from bilinear_aod.interfaces import messages
 from bilinear_aod.nodes.base import NodeLogic, Ports
 from bilinear_aod.nodes.guard import InputGuard, InputLimits, clip
@@ -98,7 +100,7 @@ class DetectorNode(NodeLogic):
         self.stub = DetectorStub(params.detector_config())
         # Detections are a function of (scene, view): computed once (boxes read masks, ~40 ms at
         # 640 px), then served from here.
-        self._known: dict[tuple[str, int], list[Any]] = {}
+        self._known: dict[tuple[str, int], dict[str, Any]] = {}
         self._images: OrderedDict[int, Any] = OrderedDict()
         self._viewpoints: OrderedDict[int, Any] = OrderedDict()
         self.detections = 0
@@ -163,10 +165,10 @@ class DetectorNode(NodeLogic):
             index = int(vp.index)
             if not 0 <= index < scene.grid.n_views:
                 raise UnknownViewError(f'view index {index} is outside the grid')
-            found = self._known.get((scene.scene_id, index))
-            if found is None:
-                found = self.stub.detect(scene, index, boxes=self.params.boxes)
-                self._known[(scene.scene_id, index)] = found
+            fields = self._known.get((scene.scene_id, index))
+            if fields is None:
+                fields = self._fields(self.stub.detect(scene, index, boxes=self.params.boxes))
+                self._known[(scene.scene_id, index)] = fields
         except UnknownViewError as exc:
             self.dropped += 1
             self.checks.log.error(
@@ -191,12 +193,20 @@ class DetectorNode(NodeLogic):
                 step=int(vp.step),
                 scene_id=vp.scene_id,
                 view_index=index,
-                object_ids=[d.obj_id for d in found],
-                scores=[d.score for d in found],
-                identified=[d.identified for d in found],
-                boxes=[d.box for d in found],
                 threshold=self.stub.config.threshold,
                 frame_id=vp.header.frame_id,
+                **fields,
             ),
         )
         self.detections += 1
+
+    @staticmethod
+    def _fields(found: list[ObjectDetection]) -> dict[str, Any]:
+        """The per-object fields of a view's detection messages, made once per view (the
+        messages of one view share them; no handler changes a message)."""
+        return {
+            'object_ids': np.asarray([d.obj_id for d in found], dtype=np.uint16),
+            'scores': np.asarray([d.score for d in found], dtype=np.float32),
+            'identified': np.asarray([d.identified for d in found], dtype=bool),
+            'boxes': [messages.oriented_box(d.box) for d in found],
+        }

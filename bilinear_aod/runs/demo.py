@@ -1,4 +1,4 @@
-"""The demo run: the whole graph on a dataset (four processes, or two with --compose), and its report.
+"""The demo run: the whole graph on a dataset (four processes, or two composed), and its report.
 
 :func:`run_demo` generates the synthetic scenes if they are not there
 (:func:`ensure_dataset`), runs :func:`~bilinear_aod.runs.graph_runs.run_graph` with the shipped

@@ -112,6 +112,10 @@
     backend: auto
     # Torch CPU threads (0: torch's default).
     torch_threads: 1
+    # Compute the decision on a view as soon as its image and viewpoint are here, while the
+    # detector works on the same view in its own process (MAP, MOP1); off where the detector
+    # runs in this node's process and thread.
+    decide_early: true
     # Run an episode only while a recorder is matched on /aod/episode and acknowledges the events:
     # wait for one before each episode, and pause (not fail) when it disappears, closing the
     # episode in flight ABORTED and running it again once a recorder is back.
