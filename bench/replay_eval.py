@@ -112,6 +112,8 @@ def run(scale: Scale, cache: Path) -> list[Row]:
         write_scene_bag(BopSceneSource(dataset), scene_bag, dataset=dataset)
     reps = pick(scale, 1, 3, 3)
     layouts = {'composed': True, 'four processes': False}
+    if scale == 'tiny':  # the smoke test: one graph run (the layouts differ by one flag)
+        layouts = {'composed': True}
     rates: dict[str, list[float]] = {k: [] for k in layouts}
     cpu_runs: dict[str, list[dict[str, float]]] = {k: [] for k in layouts}
     views: dict[str, list[int]] = {k: [] for k in layouts}

@@ -3,7 +3,7 @@
 ``collect`` records uniform-random and epsilon-noisy oracle episodes (epsilon 0.4) on the seen
 scenes of the tiny synthetic set of the first generator (version 1: targets seen from 6-22 %
 of the views, where CI-sized runs learn; the default set's one-view patches need Table 1's
-budget) through the four node processes; ``train_offline`` fits a
+budget) through the node graph (the oracle's with three nodes composed); ``train_offline`` fits a
 narrow bilinear DQN at 32 px on those bags alone, keeping the best of its periodic greedy
 evaluations on the seen scenes (the training scenes; model selection as online training does
 it). Measured when the test was written: the bags hold about 4,300 transitions; with uniform
@@ -50,7 +50,7 @@ def behaviour_bags(tmp_path_factory: pytest.TempPathFactory, synth_v1_root: Path
         out=out / 'random',
         quiet=True,
     )
-    oracle = collect(
+    oracle = collect(  # server, detector and policy in one process, the recorder apart
         behaviour='oracle',
         epsilon=0.4,
         episodes=EPISODES,
@@ -59,6 +59,7 @@ def behaviour_bags(tmp_path_factory: pytest.TempPathFactory, synth_v1_root: Path
         seed=2,
         out=out / 'oracle',
         quiet=True,
+        compose=True,
     )
     for report in (random, oracle):
         assert report['bag_ok'] and report['trainable'] == EPISODES, report

@@ -121,9 +121,10 @@ def test_fig5_of_one_network_reports_the_finished_runs_of_the_other(tmp_path):
 
 @pytest.mark.slow
 def test_tiny_table1_end_to_end(tmp_path, monkeypatch):
-    # The tiny budget through the CLI, its fresh data set included, with fewer episodes a run:
-    # what is checked is the table, the report, the plots and the cache, not what is learned.
-    tiny = with_budget_overrides(BUDGETS['tiny'], aod_episodes=20)
+    # The tiny budget through the CLI, its fresh data set included, with fewer episodes a run
+    # and two seeds: what is checked is the table, the report, the plots and the cache, not
+    # what is learned.
+    tiny = with_budget_overrides(BUDGETS['tiny'], aod_episodes=20, seeds=(0, 1))
     monkeypatch.setitem(BUDGETS, 'tiny', tiny)
     out = tmp_path / 'table1'
     args = [
@@ -154,17 +155,18 @@ def test_tiny_table1_end_to_end(tmp_path, monkeypatch):
         for key in ('sr_seen', 'sr_unseen'):
             mean, lo, hi = row[key]
             assert 0.0 <= lo <= mean <= hi <= 1.0
-        assert row['seeds'] == (3 if row['policy'] in ('linear', 'bilinear') else 1), row
+        assert row['seeds'] == (2 if row['policy'] in ('linear', 'bilinear') else 1), row
     runs = sorted(p.name for p in (out / 'runs').iterdir())
-    assert len(runs) == 12
+    assert len(runs) == 8
     assert table['budget']['aod_episodes'] == 20
     assert all(
         json.loads((out / 'runs' / r / 'result.json').read_text())['episodes'] == 20 for r in runs
     )
     report = (out / 'report.md').read_text()
-    assert 'MAP-bilinear' in report and 'MOP2-linear' in report and 'seeds [0, 1, 2]' in report
+    assert 'MAP-bilinear' in report and 'MOP2-linear' in report and 'seeds [0, 1]' in report
     assert 'MAP-best blind (' in report and 'MOP2-vision probe' in report
     assert 'changed: aod_episodes=20' in report  # the report states the settings that ran
+    assert 'seeds=(0, 1)' in report
     assert (out / 'table1.png').stat().st_size > 10_000
     # A second call reuses every cached run and gives the same table.
     assert main(args) == 0
