@@ -96,6 +96,35 @@ def private_domain() -> int:
     return random.SystemRandom().randint(low, high)
 
 
+def announced(bus: Any, timeout: float = 5.0) -> Any:
+    """What a bus announces on ``ros_discovery_info`` (its latest ``ParticipantEntitiesInfo``),
+    read as a ROS 2 peer reads it: reliable, transient local, keep last 1."""
+    import time
+
+    from cyclonedds.core import Policy, Qos
+    from cyclonedds.sub import DataReader
+    from cyclonedds.topic import Topic
+
+    from bilinear_aod.graph import types
+
+    info_type = 'rmw_dds_common/msg/ParticipantEntitiesInfo'
+    qos = Qos(
+        Policy.Reliability.Reliable(0),
+        Policy.Durability.TransientLocal,
+        Policy.History.KeepLast(1),
+    )
+    participant = bus._participant
+    topic = Topic(participant, 'ros_discovery_info', types.idl_struct(info_type))
+    reader = DataReader(participant, topic, qos)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        taken = reader.take(N=10)
+        if taken:
+            return types.from_idl(taken[-1], info_type)
+        time.sleep(0.05)
+    raise AssertionError(f'{bus} announced nothing on ros_discovery_info in {timeout} s')
+
+
 @pytest.fixture
 def launcher(tmp_path: Path) -> Iterator[Any]:
     """A :class:`~bilinear_aod.graph.launch.GraphLauncher` on a private domain, logs in

@@ -6,13 +6,10 @@ import json
 import time
 from typing import Any, ClassVar
 
-from conftest import private_domain
-from cyclonedds.core import Policy, Qos
-from cyclonedds.sub import DataReader
-from cyclonedds.topic import Topic
+from conftest import announced, private_domain
 import pytest
 
-from bilinear_aod.graph import dds, types
+from bilinear_aod.graph import dds
 from bilinear_aod.graph.runner import ComponentContainer
 from bilinear_aod.interfaces import messages as m
 from bilinear_aod.interfaces.codec import decode, encode
@@ -155,32 +152,17 @@ def test_match_counts_add_the_hosted_peers_to_the_remote_ones(
 
 def test_the_participant_announces_every_hosted_node(container: ComponentContainer) -> None:
     _nodes(container)
-    info_type = 'rmw_dds_common/msg/ParticipantEntitiesInfo'
-    participant = container.bus._participant
-    topic = Topic(participant, 'ros_discovery_info', types.idl_struct(info_type))
-    qos = Qos(
-        Policy.Reliability.Reliable(0),
-        Policy.Durability.TransientLocal,
-        Policy.History.KeepLast(1),
-    )
-    reader = DataReader(participant, topic, qos)
-    latest = None
-    deadline = time.monotonic() + 5
-    while latest is None and time.monotonic() < deadline:
-        taken = reader.take(N=10)
-        latest = types.from_idl(taken[-1], info_type) if taken else None
-        time.sleep(0.05)
-    assert latest is not None
-    announced = {n.node_name: n for n in latest.node_entities_info_seq}
-    assert list(announced) == ['talker', 'listener', 'raw_listener']
+    latest = announced(container.bus)
+    nodes = {n.node_name: n for n in latest.node_entities_info_seq}
+    assert list(nodes) == ['talker', 'listener', 'raw_listener']
     talker, listener = container.nodes[0], container.nodes[1]
-    assert [bytes(g.data) for g in announced['talker'].writer_gid_seq] == [
+    assert [bytes(g.data) for g in nodes['talker'].writer_gid_seq] == [
         talker.publishers['next_view'].gid
     ]
-    assert [bytes(g.data) for g in announced['listener'].reader_gid_seq] == [
+    assert [bytes(g.data) for g in nodes['listener'].reader_gid_seq] == [
         listener.subscriptions['next_view'].gid
     ]
-    assert list(announced['listener'].writer_gid_seq) == []
+    assert list(nodes['listener'].writer_gid_seq) == []
 
 
 def test_two_nodes_of_one_name_are_refused(container: ComponentContainer) -> None:

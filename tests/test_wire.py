@@ -13,16 +13,14 @@ import time
 from typing import Any
 import zlib
 
-from conftest import private_domain
+from conftest import announced, private_domain
 from cyclonedds.builtin import (
     BuiltinDataReader,
     BuiltinTopicDcpsParticipant,
     BuiltinTopicDcpsPublication,
     BuiltinTopicDcpsSubscription,
 )
-from cyclonedds.core import Policy, Qos
-from cyclonedds.sub import DataReader
-from cyclonedds.topic import Topic
+from cyclonedds.core import Policy
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 import numpy as np
@@ -351,22 +349,7 @@ def test_participant_carries_the_ros_enclave(bus: dds.Bus) -> None:
 def test_node_is_announced_on_ros_discovery_info(bus: dds.Bus) -> None:
     pub = bus.publisher('next_view')
     sub = bus.subscribe('image', lambda msg: None)
-    info_type = 'rmw_dds_common/msg/ParticipantEntitiesInfo'
-    qos = Qos(
-        Policy.Reliability.Reliable(0),
-        Policy.Durability.TransientLocal,
-        Policy.History.KeepLast(1),
-    )
-    participant = bus._participant
-    topic = Topic(participant, 'ros_discovery_info', types.idl_struct(info_type))
-    reader = DataReader(participant, topic, qos)
-    latest = None
-    deadline = time.monotonic() + 5
-    while latest is None and time.monotonic() < deadline:
-        taken = reader.take(N=10)
-        latest = types.from_idl(taken[-1], info_type) if taken else None
-        time.sleep(0.05)
-    assert latest is not None
+    latest = announced(bus)
     assert bytes(latest.gid.data) == bus.gid
     (node,) = latest.node_entities_info_seq
     assert (node.node_namespace, node.node_name) == ('/aod', 'test_node')
