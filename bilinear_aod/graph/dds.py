@@ -68,7 +68,7 @@ from bilinear_aod.interfaces import (
     rihs01,
     typestore,
 )
-from bilinear_aod.interfaces.codec import decode, encode
+from bilinear_aod.interfaces.codec import decode, encode, prepare
 
 try:  # the two C calls behind DataWriter.write / DataReader.take (see the module docstring)
     from cyclonedds._clayer import ddspy_take, ddspy_write
@@ -688,6 +688,7 @@ class Bus:
         ros_name = self.resolve(topic)
         typename = _typename_for(topic, self.namespace, typename)
         profile = self._qos_for(ros_name, qos)
+        prepare(typename)
         with self._lock:
             info = self._node_info(node)
             writer = DataWriter(
@@ -739,6 +740,8 @@ class Bus:
         profile = self._qos_for(ros_name, qos)
         if depth is not None:
             profile = dataclasses.replace(profile, depth=depth)
+        if not raw:
+            prepare(typename)
         with self._lock:
             info = self._node_info(node)
             reader = DataReader(

@@ -29,9 +29,29 @@ import yaml
 from bilinear_aod.graph.runner import node_class
 from bilinear_aod.interfaces import NAMESPACE
 
-__all__ = ['GraphLauncher', 'NodeProcess', 'free_domain', 'graph_running', 'process_children']
+__all__ = [
+    'HEARTBEAT_CONFIG',
+    'GraphLauncher',
+    'NodeProcess',
+    'free_domain',
+    'graph_running',
+    'process_children',
+]
 
 _PR_SET_PDEATHSIG = 1
+
+HEARTBEAT_CONFIG = (
+    '<CycloneDDS><Domain><Internal>'
+    '<HeartbeatInterval minsched="5ms">20ms</HeartbeatInterval>'
+    '</Internal></Domain></CycloneDDS>'
+)
+"""Cyclone configuration the launcher gives its children: a heartbeat interval of 20 ms instead
+of Cyclone's 100 ms. A writer learns that a reader holds its samples only from the
+acknowledgement that answers a heartbeat, and while samples are unacknowledged Cyclone sends a
+heartbeat about once an interval; the policy's recorder confirmations wait for that round
+(0.14-0.20 s with the default, about 0.03 s with this, measured at the end of a replay).
+Heartbeats go out only while something is unacknowledged, so an idle graph sends no more of
+them. A ``CYCLONEDDS_URI`` of the caller's is read after this one and wins."""
 
 
 def _die_with_parent() -> None:  # runs in the child between fork and exec
@@ -99,6 +119,8 @@ class GraphLauncher:
         self.namespace = namespace
         self.env = {**os.environ, 'ROS_DOMAIN_ID': str(domain_id), **(env or {})}
         self.env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        uri = self.env.get('CYCLONEDDS_URI', '').strip()
+        self.env['CYCLONEDDS_URI'] = f'{HEARTBEAT_CONFIG},{uri}' if uri else HEARTBEAT_CONFIG
         self.nodes: dict[str, NodeProcess] = {}
         self._files: list[IO[bytes]] = []
 

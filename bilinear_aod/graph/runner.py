@@ -41,6 +41,12 @@ __all__ = [
 _FLUSH_S = 3.0
 _MATCH_CHECK_S = 0.05
 """Seconds between two checks of the subscriptions' match counts (:meth:`NodeRun.log_matches`)."""
+_OUTSIDE_CHECK_S = 0.05
+"""Seconds a container trusts a writer's last non-zero count of readers outside the process
+(each query is a C call through ctypes, about 9 us; a count of zero is always asked again)."""
+_BUSY_POLL_S = 0.001
+"""While in-process messages are queued, a container polls DDS at most this often (each poll is
+a WaitSet call, about 8 us, and a view takes three rounds)."""
 
 
 def node_class(kind: str) -> type[NodeLogic]:
@@ -195,6 +201,9 @@ class ComponentContainer:
         """(sender's name, topic) -> the other hosted nodes subscribed to it."""
         self._exiting: list[HostedNode] = []
         self._match_check_at = 0.0
+        self._outside: dict[Publisher, float] = {}
+        """A publisher -> until when its readers outside the process are taken as there."""
+        self._polled_at = 0.0
 
     def add(self, cls: type[NodeLogic], params: Any, name: str | None = None) -> HostedNode:
         """Build one more node's logic and create its endpoints.
@@ -256,9 +265,23 @@ class ComponentContainer:
         pub = hosted.publishers[topic]
         if self._routes[(hosted.name, topic)]:
             self._local.append((hosted, topic, msg))
-            if pub.matched() == 0:  # nobody outside the process: no serialisation, no write
+            if not self._read_outside(pub):  # no serialisation, no write
                 return
         pub.publish(msg)
+
+    def _read_outside(self, pub: Publisher) -> bool:
+        """Whether a reader outside the process is matched with ``pub``.
+
+        A yes is trusted for :data:`_OUTSIDE_CHECK_S` (a write to a reader that has just left
+        is harmless); a no is never trusted, so no sample is kept from a reader that matched.
+        """
+        now = time.monotonic()
+        if self._outside.get(pub, 0.0) > now:
+            return True
+        if pub.matched() == 0:
+            return False
+        self._outside[pub] = now + _OUTSIDE_CHECK_S
+        return True
 
     def _matched(self, hosted: HostedNode, kind: str, topic: str) -> int:
         endpoint = (hosted.publishers if kind == 'pub' else hosted.subscriptions).get(topic)
@@ -301,13 +324,21 @@ class ComponentContainer:
 
     def spin_some(self, timeout: float = 0.0) -> int:
         """One round of the loop, without ticks: wait up to ``timeout`` seconds for DDS samples
-        (not at all while in-process messages are queued) and run their callbacks, then hand
-        the queued in-process messages over and flush every node.
+        and run their callbacks, then hand the queued in-process messages over and flush every
+        node. While in-process messages are queued it does not wait, and polls DDS at most
+        every :data:`_BUSY_POLL_S` seconds.
 
         :param timeout: seconds.
         :return: DDS samples and in-process messages handed to handlers.
         """
-        got = self.bus.spin_once(0.0 if self._local else max(timeout, 0.0))
+        now = time.monotonic()
+        got = 0
+        if not self._local:
+            got = self.bus.spin_once(max(timeout, 0.0))
+            self._polled_at = time.monotonic()
+        elif now - self._polled_at >= _BUSY_POLL_S:
+            got = self.bus.spin_once(0.0)
+            self._polled_at = now
         return got + self._settle()
 
     @property

@@ -39,6 +39,7 @@ __all__ = [
     'encode',
     'graph_typenames',
     'messages_equal',
+    'prepare',
     'wire_fields',
 ]
 
@@ -202,6 +203,18 @@ def graph_typenames() -> tuple[str, ...]:
     for spec in TOPICS:
         order.extend(t for t in dependencies(spec.typename) if t not in order)
     return tuple(order)
+
+
+def prepare(typename: str) -> None:
+    """Build the type's serialisers now (rosbags generates and compiles them on first use, tens
+    of milliseconds for the graph's types), so that a node's first message does not wait for
+    it. Endpoints call it when they are created.
+
+    :param typename: a full type name; one the typestore does not know is left to
+        :func:`encode` / :func:`decode` to report.
+    """
+    if typename in typestore().types:
+        typestore().get_msgdef(typename)
 
 
 def encode(msg: Any, typename: str) -> bytes:
