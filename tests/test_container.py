@@ -7,6 +7,7 @@ import time
 from typing import Any, ClassVar
 
 from conftest import announced, private_domain
+import numpy as np
 import pytest
 
 from bilinear_aod.graph import dds
@@ -148,6 +149,73 @@ def test_match_counts_add_the_hosted_peers_to_the_remote_ones(
         assert [g.step for g in got] == [7] and got[0] is not msg
         assert container.nodes[1].node.heard == [msg]  # type: ignore[attr-defined]
         assert talker.publishers['next_view'].published == 1
+
+
+def test_a_reader_outside_is_written_to_from_its_match_on_and_dropped_after_it_leaves(
+    container: ComponentContainer,
+) -> None:
+    from bilinear_aod.graph import runner
+
+    _nodes(container)
+    talker = container.nodes[0]
+    pub = talker.publishers['next_view']
+    talker.node.say(0)  # type: ignore[attr-defined]
+    assert pub.published == 0  # nobody outside
+    with dds.Bus('outsider', domain_id=container.bus.domain_id, discovery_range='LOCALHOST') as b:
+        got: list[Any] = []
+        reader = b.subscribe('next_view', got.append)
+        assert pub.wait_for_subscribers(1, 30) and reader.wait_for_publishers(1, 30)
+        # the zero counted a moment ago is not trusted: the first message after the match
+        # goes out, and every one after it
+        for step in (1, 2, 3):
+            talker.node.say(step)  # type: ignore[attr-defined]
+        assert pub.published == 3
+        deadline = time.monotonic() + 30
+        while len(got) < 3 and time.monotonic() < deadline:
+            b.spin_once(0.1)
+        assert [g.step for g in got] == [1, 2, 3]
+    deadline = time.monotonic() + 30
+    while pub.matched() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert pub.matched() == 0
+    time.sleep(2 * runner._OUTSIDE_CHECK_S)  # the last yes has expired
+    talker.node.say(4)  # type: ignore[attr-defined]
+    assert pub.published == 3
+    container.spin_some()
+    assert [x.step for x in container.nodes[1].node.heard] == [0, 1, 2, 3, 4]  # type: ignore[attr-defined]
+
+
+def test_a_busy_loop_of_hosted_nodes_still_takes_dds_samples(
+    container: ComponentContainer,
+) -> None:
+    """Two hosted nodes that answer each other keep in-process messages queued at every round;
+    a sample from outside still gets its turn (the container polls DDS every millisecond)."""
+
+    class _Ping(_Echo):
+        NAME = 'ping'
+
+    class _Pong(_Echo):
+        NAME = 'pong'
+
+        def subscriptions(self) -> dict[str, Any]:
+            return {'next_view': self._answer, 'image': self.heard.append}
+
+    container.add(_Ping, None)
+    pong = container.add(_Pong, None)
+    container.nodes[0].node.say(0)  # type: ignore[attr-defined]
+    with dds.Bus('outsider', domain_id=container.bus.domain_id, discovery_range='LOCALHOST') as b:
+        image = b.publisher('image')
+        assert image.wait_for_subscribers(1, 30)
+        assert pong.subscriptions['image'].wait_for_publishers(1, 30)
+        image.publish(m.image(np.zeros((2, 2, 3), np.uint8), 5))
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            assert container._local, 'the ping-pong stopped'
+            container.spin_some()
+            images = [x for x in pong.node.heard if hasattr(x, 'encoding')]  # type: ignore[attr-defined]
+            if images:
+                break
+        assert [x.header.stamp.nanosec for x in images] == [5]
 
 
 def test_the_participant_announces_every_hosted_node(container: ComponentContainer) -> None:

@@ -197,6 +197,26 @@ def test_a_killed_recorder_leaves_a_bag_that_salvage_reads_to_the_last_episode(
     assert len(episodes) == 6 and all(e.trainable for e in episodes)
 
 
+def test_the_launcher_gives_its_nodes_the_heartbeat_interval_and_the_callers_config_last(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from bilinear_aod.graph.launch import HEARTBEAT_CONFIG
+
+    monkeypatch.delenv('CYCLONEDDS_URI', raising=False)
+    with GraphLauncher(private_domain(), tmp_path / 'a') as graph:
+        assert graph.env['CYCLONEDDS_URI'] == HEARTBEAT_CONFIG
+    mine = '<CycloneDDS><Domain><Internal><HeartbeatInterval>100ms</HeartbeatInterval>'
+    mine += '</Internal></Domain></CycloneDDS>'
+    monkeypatch.setenv('CYCLONEDDS_URI', mine)
+    with GraphLauncher(private_domain(), tmp_path / 'b') as graph:
+        # Cyclone reads the list in order, a later setting wins: the caller's
+        assert graph.env['CYCLONEDDS_URI'] == f'{HEARTBEAT_CONFIG},{mine}'
+    # and Cyclone accepts what the children get
+    monkeypatch.setenv('CYCLONEDDS_URI', f'{HEARTBEAT_CONFIG},{mine}')
+    with dds.Bus('probe', domain_id=private_domain(), discovery_range='LOCALHOST') as bus:
+        assert bus.publisher('image').matched() == 0
+
+
 def test_an_idle_node_wakes_only_for_its_tick_and_the_interrupt_bound(synth_root: Path) -> None:
     cls = node_class('viewpoint-server')
     params = node_params(cls, values={'data': str(synth_root)})

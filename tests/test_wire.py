@@ -214,6 +214,27 @@ def test_bad_payloads_and_messages_raise_wire_errors() -> None:
         codec.encode(object(), 'bilinear_aod_interfaces/msg/ViewRequest')
 
 
+def test_endpoints_build_their_serialisers_when_created(bus: dds.Bus) -> None:
+    """The first message a node sends does not wait for rosbags to generate code."""
+    from bilinear_aod.interfaces.codec import prepare
+    from bilinear_aod.interfaces.types import typestore
+
+    cache = typestore().cache
+    image, header = 'sensor_msgs/msg/Image', 'std_msgs/msg/Header'
+    viewpoint = topic_spec('viewpoint').typename
+    for name in (image, header, viewpoint):
+        cache.pop(name, None)
+    bus.publisher('image')
+    assert image in cache and header in cache  # nested types too
+    bus.subscribe('viewpoint', lambda _m: None, raw=True)  # raw: nothing to decode
+    assert viewpoint not in cache
+    bus.subscribe('viewpoint', lambda _m: None)
+    assert viewpoint in cache
+    prepare('no_such/msg/Type')  # left to encode and decode to report
+    with pytest.raises(WireError):
+        codec.encode(object(), 'no_such/msg/Type')
+
+
 def test_type_hash_is_jazzys() -> None:
     assert rihs01(IMAGE) == (
         'RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47'

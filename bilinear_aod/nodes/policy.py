@@ -170,8 +170,9 @@ class PolicyParams(InputLimits):
     """``require_recorder``: finished episodes between two confirmations, at least (and
     ``recorder_confirm_period_s`` seconds; the last episode of the schedule is always
     confirmed). A confirmation blocks until the recorder acknowledges, which takes about one
-    DDS heartbeat period (0.1-0.2 s); the episodes since the last confirmation count only once
-    it succeeds, and run again if it fails."""
+    DDS heartbeat period (0.1-0.2 s at Cyclone's default, about 0.03 s with the launcher's
+    20 ms); the episodes since the last confirmation count only once it succeeds, and run
+    again if it fails."""
     recorder_confirm_period_s: float = 5.0
     """``require_recorder``: seconds that must also pass between two confirmations (besides
     ``recorder_confirm_every`` episodes), so that a fast schedule (a replay runs 15 episodes a
