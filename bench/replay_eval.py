@@ -10,9 +10,11 @@ discovery left out). The peer is :func:`bilinear_aod.evaluate.evaluate` in one p
 scene bag's scenes. All give the same episodes (the replay compares them one by one when
 asked; here it is timed alone). Each repetition runs the three one after the other.
 
-The note gives each process's CPU time per view while running (each logs its CPU time at
-exit; a one-episode replay's is taken off as start-up), beside in-process evaluation's time
-per view: what the graph spends where, on the two cores it shares.
+The note gives each process's CPU time per view while running, beside in-process evaluation's
+time per view: what the graph spends where, on the two cores it shares. The policy's process
+(the container, composed) measures its CPU time over the running time itself
+(``running_cpu_s`` of its summary); the others log their CPU time at exit, less the median of
+one-episode replays' as start-up.
 """
 
 from __future__ import annotations
@@ -117,6 +119,7 @@ def run(scale: Scale, cache: Path) -> list[Row]:
     rates: dict[str, list[float]] = {k: [] for k in layouts}
     cpu_runs: dict[str, list[dict[str, float]]] = {k: [] for k in layouts}
     views: dict[str, list[int]] = {k: [] for k in layouts}
+    policy_cpu: dict[str, list[float]] = {k: [] for k in layouts}
     local_rate, episodes = [], 0
     for _ in range(reps):
         for name, compose in layouts.items():
@@ -125,20 +128,26 @@ def run(scale: Scale, cache: Path) -> list[Row]:
             rates[name].append(episodes / float(summary['running_s']))  # type: ignore[arg-type]
             cpu_runs[name].append(cpu)
             views[name].append(int(summary['latency_s']['request_to_view']['n']))  # type: ignore[index]
+            policy_cpu[name].append(float(summary['running_cpu_s']) / views[name][-1])  # type: ignore[arg-type]
         seconds, n = _in_process_s(scene_bag, SHIPPED_CHECKPOINT)
         local_rate.append(n / seconds)
     local = float(np.median(local_rate))
     in_process_ms = 1e3 / local * episodes / float(np.median(views['composed']))
     rows = []
     for name, compose in layouts.items():
-        # each process's CPU per view while running: a whole run's less a one-episode run's
-        # (not at the tiny scale, whose runs are mostly start-up)
+        # each process's CPU per view while running: the policy's process measures its own
+        # over the running time; the others', a whole run's less the median of one-episode
+        # runs' (start-up CPU moves by seconds from run to run); not at the tiny scale
         per_view: dict[str, float] = {}
         if scale != 'tiny':
-            _, startup = _graph_run(scene_bag, episodes=1, compose=compose)
+            starts = [_graph_run(scene_bag, episodes=1, compose=compose)[1] for _ in range(reps)]
+            startup = {n: float(np.median([s[n] for s in starts if n in s])) for n in _NODES}
+            own = 'viewpoint_server' if compose else 'policy'
             per_view = {
                 node: float(
-                    np.median(
+                    np.median(policy_cpu[name])
+                    if node == own
+                    else np.median(
                         [
                             (c[node] - startup[node]) / v
                             for c, v in zip(cpu_runs[name], views[name])
@@ -146,7 +155,7 @@ def run(scale: Scale, cache: Path) -> list[Row]:
                     )
                 )
                 for node in _NODES
-                if node in startup and all(node in c for c in cpu_runs[name])
+                if all(node in c for c in cpu_runs[name])
             }
         label = {'viewpoint_server': 'server + detector + policy'} if compose else {}
         cpu_note = (
@@ -172,8 +181,9 @@ def run(scale: Scale, cache: Path) -> list[Row]:
                 command=COMMAND,
                 goal=0.5 if compose else None,
                 note=f'{episodes} episodes on {n_scenes} scenes of 64 px, {reps} runs each; the '
-                'graph records every message; CPU per view while running (ms, a whole run less '
-                f'a one-episode run): {cpu_note}; in-process {in_process_ms:.2f} ms per view',
+                "graph records every message; CPU per view while running (ms; the policy's "
+                'process measures its own, the others a whole run less one-episode runs): '
+                f'{cpu_note}; in-process {in_process_ms:.2f} ms per view',
             )
         )
     return rows

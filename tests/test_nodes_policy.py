@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import replace
+import os
 from pathlib import Path
 from typing import Any
 
@@ -70,6 +71,8 @@ def test_graph_episodes_equal_in_process_evaluation_episode_by_episode(
     served = sum(len(r.views) for r in want.episodes)
     assert view['n'] == full['n'] == served
     assert view['p50'] <= full['p50'] and view['p99'] <= full['p99']
+    # the process's CPU over the running time: the graph of this test is all in this process
+    assert 0 < summary['running_cpu_s'] <= (os.cpu_count() or 1) * summary['running_s'] + 0.05
     episodes = list(iter_episodes(tmp_path / 'bag'))
     assert [e.problems for e in episodes] == [[] for _ in episodes]
     assert all(e.trainable for e in episodes)

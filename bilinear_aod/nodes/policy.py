@@ -54,6 +54,7 @@ import json
 import os
 from pathlib import Path
 import secrets
+import time
 from typing import Any
 
 import numpy as np
@@ -295,6 +296,8 @@ class PolicyNode(NodeLogic):
         self.results: list[EpisodeOutcome] = []
         self._running_since: float | None = None
         self._done_at: float | None = None
+        self._cpu_since: float | None = None
+        self._cpu_done: float | None = None
         """Finished episodes, in order."""
         self.request_latency_s: list[float] = []
         """Per served view: request published -> image, viewpoint and detection all here."""
@@ -420,6 +423,7 @@ class PolicyNode(NodeLogic):
             if first:
                 self._close_dead_session()
                 self._running_since = now
+                self._cpu_since = time.process_time()
             self._start_next()
             return
         run = self._run
@@ -840,6 +844,7 @@ class PolicyNode(NodeLogic):
             'recorder_confirmations': self.recorder.confirmations,
             'paused_s': self.recorder.paused_s,
             'running_s': self._running_s(),
+            'running_cpu_s': self._running_cpu_s(),
             'counted': len(counted),
             'outcomes': outcomes,
             'sr': figures.sr,
@@ -853,6 +858,13 @@ class PolicyNode(NodeLogic):
             'results': [r.as_dict() for r in self.results],
         }
 
+    def _running_cpu_s(self) -> float | None:
+        """CPU seconds of this process (every node it hosts, all threads) while running."""
+        if self._cpu_since is None:
+            return None
+        end = self._cpu_done if self._cpu_done is not None else time.process_time()
+        return end - self._cpu_since
+
     def _running_s(self) -> float | None:
         """Seconds from the first episode's start to the schedule's end (or now)."""
         if self._running_since is None:
@@ -865,6 +877,7 @@ class PolicyNode(NodeLogic):
             return
         self._state = 'done'
         self._done_at = self.ports.monotonic()
+        self._cpu_done = time.process_time()
         s = self.summary()
         sr = 'n/a' if s['sr'] is None else f'{s["sr"]:.1%}'
         apl = 'n/a' if s['apl'] is None else f'{s["apl"]:.2f}'

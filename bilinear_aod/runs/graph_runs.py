@@ -355,7 +355,7 @@ def replay(
         'graph': [{**s.to_dict(), 'split': split, 'where': 'graph (bag)'} for s in stats.values()],
         'policy_summary': {
             k: run.policy_summary[k]
-            for k in ('policy', 'episodes', 'sr', 'apl', 'running_s', 'latency_s')
+            for k in ('policy', 'episodes', 'sr', 'apl', 'running_s', 'running_cpu_s', 'latency_s')
         },
     }
     if compare and not epsilon:
