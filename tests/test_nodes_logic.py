@@ -373,6 +373,58 @@ def test_docs_list_every_parameter_with_its_type_and_default() -> None:
             assert row in text, f'docs/nodes.md lacks {cls.NAME}: {row}'
 
 
+def _salvaged_topics(bag: Path, out: Path) -> list[str]:
+    """The topics of what a salvage of a bag still being written reads, in order."""
+    import shutil
+
+    from bilinear_aod.episodes import salvage_bag
+
+    shutil.rmtree(out, ignore_errors=True)
+    salvage_bag(bag, out)
+    with BagReader(out) as reader:
+        return [x.topic.rsplit('/', 1)[-1] for x in reader.messages(raw=True)]
+
+
+@pytest.mark.parametrize('threaded', [True, False])
+def test_what_arrives_after_its_episodes_end_reaches_the_disk_once_the_recorder_idles(
+    tmp_path: Path, threaded: bool
+) -> None:
+    """The last detection of an episode, resent after a loss, can arrive after the END (from
+    another writer): the chunk it is in closes after flush_idle_s without a message, so a
+    recorder killed later still leaves it on disk."""
+    import time
+
+    ports = RecordingPorts()
+    params = RecorderParams(
+        output=str(tmp_path / 'bag'), queue_messages=100 if threaded else 0, flush_idle_s=0.5
+    )
+    rec = EpisodeRecorder(params, ports)
+    handlers = rec.subscriptions()
+    events = [
+        m.episode_event(1, m.START, episode_id='e1', scene_id='000001', target_ids=[3]),
+        m.episode_event(3, m.END, episode_id='e1', scene_id='000001', target_ids=[3]),
+    ]
+    late = m.detection(
+        2, episode_id='e1', step=0, scene_id='000001', view_index=0, object_ids=[3],
+        scores=[0.9], identified=[True], boxes=[(1.0, 1.0, 1.0, 1.0, 0.0)], threshold=0.5,
+    )  # fmt: skip
+    for msg in events:
+        handlers['episode'](encode(msg, msg.__msgtype__))
+    handlers['detection'](encode(late, late.__msgtype__))
+    rec.drain()
+    peek = tmp_path / 'peek'
+    assert _salvaged_topics(tmp_path / 'bag', peek) == ['episode', 'episode']  # not yet
+    ports.time_s += 0.6  # idle for longer than flush_idle_s
+    if not threaded:
+        rec.tick()
+    deadline = time.monotonic() + 10  # the writer thread wakes within flush_idle_s
+    while _salvaged_topics(tmp_path / 'bag', peek) != ['episode', 'episode', 'detection']:
+        assert time.monotonic() < deadline, 'the idle chunk was not closed'
+        time.sleep(0.05)
+    rec.close()
+    assert rec.message_count == 3 and rec.status.lost == 0
+
+
 @pytest.mark.parametrize('namespace', ['/robot1', '/lab/robot2', '/'])
 def test_recorder_records_the_graph_under_any_namespace(tmp_path: Path, namespace: str) -> None:
     ports = RecordingPorts(namespace=namespace)

@@ -16,8 +16,9 @@ counts change, and at close) and into ``metadata.yaml``'s ``custom_data``; ``bag
 ``bag info`` report them.
 
 The open chunk is closed and handed to the operating
-system after every ``END``, ``ERROR`` or ``ABORTED`` event, so a recorder killed with
-``SIGKILL`` leaves a bag that :func:`~bilinear_aod.episodes.check_bag` and
+system after every ``END``, ``ERROR`` or ``ABORTED`` event, and after ``flush_idle_s`` without
+a message (what arrives after its episode's END), so a recorder killed with ``SIGKILL``
+leaves a bag that :func:`~bilinear_aod.episodes.check_bag` and
 :func:`~bilinear_aod.episodes.salvage_bag` read up to the last finished episode (the writer
 also closes chunks by size and age). :meth:`EpisodeRecorder.close` finishes the bag: summary,
 statistics and ``metadata.yaml``.
@@ -94,6 +95,11 @@ class RecorderParams:
     one that does not, so that no single message makes the bag unreadable."""
     status_period_s: float = 1.0
     """Seconds between the loss-count records written into the bag while the counts change."""
+    flush_idle_s: float = 0.5
+    """Seconds without a new message after which the open chunk is closed and handed to the
+    operating system, so that what arrives after its episode's END (a sample resent after a
+    loss on the way, overtaken by the END from another writer) is on disk too; 0: chunks close
+    only at terminal events, by size and by age."""
 
     def __post_init__(self) -> None:
         if self.compression not in ('zstd', 'lz4', 'none'):
@@ -104,6 +110,8 @@ class RecorderParams:
             raise ValueError(
                 'queue_messages must be >= 0, queue_bytes and status_period_s positive'
             )
+        if self.flush_idle_s < 0:
+            raise ValueError(f'flush_idle_s must be >= 0, got {self.flush_idle_s}')
         known = {t.name for t in TOPICS}
         unknown = sorted(set(self.topic_names()) - known)
         if unknown:
@@ -171,6 +179,9 @@ class EpisodeRecorder(NodeLogic):
         self._thread: threading.Thread | None = None
         self._threaded = params.queue_messages > 0
         self._closing = False
+        self._unflushed = 0
+        """Messages written since the open chunk was last closed (the writing thread's)."""
+        self._written_at = ports.monotonic()
         if self._threaded:
             self._thread = threading.Thread(
                 target=self._run, name=f'{self.NAME}-writer', daemon=True
@@ -256,21 +267,22 @@ class EpisodeRecorder(NodeLogic):
         self._loss_warning(kind, where, count, 'reported by DDS')
 
     def tick(self) -> None:
-        """Without a writer thread: write the loss counts into the bag when due."""
+        """Without a writer thread: close an idle chunk, write the loss counts when due."""
         if not self._threaded and not self._closing:
+            self._flush_if_idle()
             with self._lock:
                 self._write_status()
 
     # -- the writer ---------------------------------------------------------------------------
 
     def _run(self) -> None:
-        period = self.params.status_period_s
+        period, idle = self.params.status_period_s, self.params.flush_idle_s
         while True:
             with self._lock:
                 if not self._queue:
                     self._busy = False
                     self._wake.notify_all()
-                    self._wake.wait(period)
+                    self._wake.wait(min(period, idle) if self._unflushed and idle else period)
                 if self._queue and self._queue[0] is _STOP:
                     self._queue.popleft()
                     self._busy = False
@@ -282,8 +294,23 @@ class EpisodeRecorder(NodeLogic):
                     self._busy = True
             if item is not None:
                 self._store(item)
+            else:
+                self._flush_if_idle()
             with self._lock:
                 self._write_status()
+
+    def _flush_if_idle(self) -> None:
+        """Close the open chunk when it holds messages and none came for ``flush_idle_s``."""
+        idle = self.params.flush_idle_s
+        if not (idle and self._unflushed) or self.bag.finished:
+            return
+        if self.ports.monotonic() - self._written_at < idle:
+            return
+        try:
+            self.bag.flush()
+        except (BagError, OSError) as exc:
+            self.log.error(f'cannot close the open chunk of {self.path}: {exc}')
+        self._unflushed = 0
 
     def _store(self, item: _Item) -> None:
         """Check and write one message (the writer thread, or the receiving one without it)."""
@@ -303,6 +330,8 @@ class EpisodeRecorder(NodeLogic):
         except (BagError, OSError) as exc:
             self._count_loss('write_failed', item, f'the bag writer refused it: {exc}')
             return
+        self._unflushed += 1
+        self._written_at = self.ports.monotonic()
         with self._lock:
             self._status.written += 1
         if event is not None:
@@ -318,6 +347,7 @@ class EpisodeRecorder(NodeLogic):
                 self.episodes_closed += 1
         if kind in _TERMINAL:
             self.bag.flush()
+            self._unflushed = 0
 
     def _count_loss(self, kind: str, item: _Item, why: str) -> None:
         with self._lock:

@@ -160,3 +160,6 @@
     check_decoding: true
     # Seconds between the loss-count records written into the bag while the counts change.
     status_period_s: 1.0
+    # Seconds without a message after which the open chunk is closed and handed to the OS
+    # (what arrives after its episode's END is on disk too); 0: only at terminal events.
+    flush_idle_s: 0.5
