@@ -97,6 +97,26 @@ def test_hosted_nodes_get_each_others_messages_as_objects_and_never_their_own(
     assert container.nodes[0].publishers['next_view'].published == 0
 
 
+def test_a_message_that_does_not_fit_its_type_fails_its_publication_and_reaches_nobody(
+    container: ComponentContainer,
+) -> None:
+    """Serialised once at publication, for the raw subscriber: the error goes to the
+    publishing handler (as with a node of its own), not into the container's round."""
+    from bilinear_aod.interfaces.errors import WireError
+
+    talker, listener, raw = _nodes(container)
+    bad = m.next_view(
+        1, episode_id='e-1', step=0, scene_id='000001', current_index=0, action_id=0,
+        direction=0, step_size=1, requested_index=1,
+    )  # fmt: skip
+    bad.step = 'not a number'
+    with pytest.raises(WireError):
+        talker.publish('next_view', bad)
+    assert container.spin_some() == 0 and listener.heard == [] and raw.heard == []
+    talker.say(1)  # the container goes on
+    assert container.spin_some() == 2 and [x.step for x in listener.heard] == [1]
+
+
 class _Echo(_Talker):
     """Answers each NextView with the next step, on the same topic."""
 

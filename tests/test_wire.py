@@ -212,6 +212,13 @@ def test_bad_payloads_and_messages_raise_wire_errors() -> None:
         codec.decode(b'garbage!', 'bilinear_aod_interfaces/msg/NextView')
     with pytest.raises(WireError, match='ViewRequest'):
         codec.encode(object(), 'bilinear_aod_interfaces/msg/ViewRequest')
+    wrong = messages.next_view(
+        1, episode_id='e', step=0, scene_id='s', current_index=0, action_id=0, direction=0,
+        step_size=1, requested_index=1,
+    )  # fmt: skip
+    wrong.step = 'seven'  # the struct packer's error is a WireError too
+    with pytest.raises(WireError, match='NextView'):
+        codec.encode(wrong, 'bilinear_aod_interfaces/msg/NextView')
 
 
 def test_endpoints_build_their_serialisers_when_created(bus: dds.Bus) -> None:

@@ -26,7 +26,7 @@ from typing import IO, Any
 
 import yaml
 
-from bilinear_aod.graph.runner import node_class
+from bilinear_aod.graph.runner import node_class, stop_rank
 from bilinear_aod.interfaces import NAMESPACE
 
 __all__ = [
@@ -284,8 +284,7 @@ class GraphLauncher:
         return status
 
     def _default_order(self) -> list[str]:
-        rank = {'policy': 0, 'viewpoint-server': 1, 'detector': 1, 'recorder': 2}
-        return sorted(self.nodes, key=lambda n: rank.get(self.nodes[n].kind, 1))
+        return sorted(self.nodes, key=lambda n: stop_rank(node_class(self.nodes[n].kind)))
 
     def pids(self) -> list[int]:
         """Process ids of the nodes started (one per container)."""

@@ -36,6 +36,7 @@ __all__ = [
     'node_params',
     'run_container',
     'run_node',
+    'stop_rank',
 ]
 
 _FLUSH_S = 3.0
@@ -98,8 +99,17 @@ def node_params(
 
 
 _STOP_RANK = {'policy': 0, 'viewpoint_server': 1, 'detector_stub': 1, 'episode_recorder': 2}
-"""Closing order in a container by logic class ``NAME``: the policy first (it closes its
-episode), the recorder last (it records that)."""
+
+
+def stop_rank(cls: type[NodeLogic]) -> int:
+    """Where a node stops in a graph, lowest first: the policy (it closes its episode), then
+    the server and the detector, the recorder last (it records that). A container and the
+    launcher both stop their nodes in this order.
+
+    :param cls: the node's logic class.
+    :return: its rank.
+    """
+    return _STOP_RANK.get(cls.NAME, 1)
 
 
 class HostedNode:
@@ -196,9 +206,12 @@ class ComponentContainer:
         self.intra_process = 0
         """Messages handed from one hosted node to another without DDS."""
         self._stop = threading.Event()
-        self._local: deque[tuple[HostedNode, str, Any]] = deque()
+        self._local: deque[tuple[HostedNode, str, Any, bytes | None]] = deque()
+        """Queued for hosted subscribers: sender, topic, message, its CDR (where serialised)."""
         self._routes: dict[tuple[str, str], list[HostedNode]] = {}
         """(sender's name, topic) -> the other hosted nodes subscribed to it."""
+        self._raw_routes: set[tuple[str, str]] = set()
+        """The (sender's name, topic) pairs that a raw subscriber (the recorder) takes."""
         self._exiting: list[HostedNode] = []
         self._match_check_at = 0.0
         self._outside: dict[Publisher, float] = {}
@@ -232,6 +245,9 @@ class ComponentContainer:
             for h in self.nodes
             for topic in h.publishers
         }
+        self._raw_routes = {
+            k for k, hosts in self._routes.items() if any(h.wiring.raw for h in hosts)
+        }
         self._exiting = [h for h in self.nodes if h.wiring.exit_when_done]
         return hosted
 
@@ -263,11 +279,16 @@ class ComponentContainer:
 
     def _publish(self, hosted: HostedNode, topic: str, msg: Any) -> None:
         pub = hosted.publishers[topic]
-        if self._routes[(hosted.name, topic)]:
-            self._local.append((hosted, topic, msg))
-            if not self._read_outside(pub):  # no serialisation, no write
-                return
-        pub.publish(msg)
+        key = (hosted.name, topic)
+        local = bool(self._routes[key])
+        outside = not local or self._read_outside(pub)
+        # serialised once, here, where a message that does not fit its type raises into the
+        # publishing handler (as with a node of its own); not at all where nobody needs CDR
+        payload = encode(msg, pub.typename) if outside or key in self._raw_routes else None
+        if local:
+            self._local.append((hosted, topic, msg, payload))
+        if outside:
+            pub.publish_raw(payload)  # type: ignore[arg-type]
 
     def _read_outside(self, pub: Publisher) -> bool:
         """Whether a reader outside the process is matched with ``pub``.
@@ -293,13 +314,11 @@ class ComponentContainer:
         handlers publish: the next round takes those); how many were handed."""
         handed = 0
         for _ in range(len(self._local)):
-            sender, topic, msg = self._local.popleft()
-            payload: bytes | None = None
+            sender, topic, msg, payload = self._local.popleft()
             for h in self._routes[(sender.name, topic)]:
                 handler = h.handlers[topic]
                 if h.wiring.raw:
-                    if payload is None:
-                        payload = encode(msg, sender.publishers[topic].typename)
+                    assert payload is not None  # serialised at publication for raw routes
                     if not h.node.accepts_payload(topic, len(payload)):
                         continue  # the node's guard counted and logged it
                     handler(payload)
@@ -402,7 +421,7 @@ class ComponentContainer:
                 if not self.spin_some() and not self._local and i > 0:
                     break
             self.report_losses()
-            for h in sorted(self.nodes, key=lambda h: _STOP_RANK.get(type(h.node).NAME, 1)):
+            for h in sorted(self.nodes, key=lambda h: stop_rank(type(h.node))):
                 h.node.close()
                 for _ in range(100):  # what closing published (an ABORTED event) reaches the
                     if not self._local:  # others, and what they publish in turn

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cache
+import struct
 from typing import Any, Literal
 
 import numpy as np
@@ -231,7 +232,7 @@ def encode(msg: Any, typename: str) -> bytes:
     """
     try:
         raw = cdr_serialize(msg, typename)
-    except (SerdeError, AttributeError, TypeError, ValueError, KeyError) as exc:
+    except (SerdeError, AttributeError, TypeError, ValueError, KeyError, struct.error) as exc:
         raise WireError(typename, f'cannot serialise {type(msg).__name__}: {exc}') from exc
     pad = -len(raw) % 4
     return raw + b'\0' * pad if pad else raw

@@ -294,11 +294,11 @@ class PolicyNode(NodeLogic):
         self.session = secrets.token_hex(4)
         """Random id of this process's session: the prefix of its episode ids."""
         self.results: list[EpisodeOutcome] = []
+        """Finished episodes, in order."""
         self._running_since: float | None = None
         self._done_at: float | None = None
         self._cpu_since: float | None = None
         self._cpu_done: float | None = None
-        """Finished episodes, in order."""
         self.request_latency_s: list[float] = []
         """Per served view: request published -> image, viewpoint and detection all here."""
         self.view_latency_s: list[float] = []
