@@ -161,10 +161,10 @@ def test_match_counts_add_the_hosted_peers_to_the_remote_ones(
         assert talker.node.ports.matched('pub', 'next_view') == 3
         msg = talker.node.say(7)  # type: ignore[attr-defined]
         assert reader.wait_for_publishers(1, 30)
+        container.spin_some()  # hands it over in process, then sends it
         deadline = time.monotonic() + 30
         while not got and time.monotonic() < deadline:
             b.spin_once(0.1)
-        container.spin_some()
         # the reader outside got a copy over DDS, the hosted ones the object
         assert [g.step for g in got] == [7] and got[0] is not msg
         assert container.nodes[1].node.heard == [msg]  # type: ignore[attr-defined]
@@ -189,6 +189,7 @@ def test_a_reader_outside_is_written_to_from_its_match_on_and_dropped_after_it_l
         # goes out, and every one after it
         for step in (1, 2, 3):
             talker.node.say(step)  # type: ignore[attr-defined]
+        container.spin_some()
         assert pub.published == 3
         deadline = time.monotonic() + 30
         while len(got) < 3 and time.monotonic() < deadline:
@@ -211,17 +212,12 @@ def test_a_busy_loop_of_hosted_nodes_still_takes_dds_samples(
     """Two hosted nodes that answer each other keep in-process messages queued at every round;
     a sample from outside still gets its turn (the container polls DDS every millisecond)."""
 
-    class _Ping(_Echo):
-        NAME = 'ping'
-
-    class _Pong(_Echo):
-        NAME = 'pong'
-
+    class _ImagePong(_Pong):
         def subscriptions(self) -> dict[str, Any]:
             return {'next_view': self._answer, 'image': self.heard.append}
 
     container.add(_Ping, None)
-    pong = container.add(_Pong, None)
+    pong = container.add(_ImagePong, None)
     container.nodes[0].node.say(0)  # type: ignore[attr-defined]
     with dds.Bus('outsider', domain_id=container.bus.domain_id, discovery_range='LOCALHOST') as b:
         image = b.publisher('image')
@@ -236,6 +232,138 @@ def test_a_busy_loop_of_hosted_nodes_still_takes_dds_samples(
             if images:
                 break
         assert [x.header.stamp.nanosec for x in images] == [5]
+
+
+class _Ping(_Echo):
+    NAME = 'ping'
+
+
+class _Pong(_Echo):
+    NAME = 'pong'
+
+
+def _outside_reader(container: ComponentContainer, b: dds.Bus, got: list[Any]) -> None:
+    reader = b.subscribe('next_view', got.append)
+    for h in container.nodes:
+        assert h.publishers['next_view'].wait_for_subscribers(1, 30)
+    assert reader.wait_for_publishers(len(container.nodes), 30)
+
+
+def _logging(write: Any, steps: list[int]) -> Any:
+    def call(payload: bytes) -> None:
+        steps.append(int(decode(payload, NEXT_VIEW).step))
+        write(payload)
+
+    return call
+
+
+def _read(b: dds.Bus, got: list[Any], n: int) -> list[int]:
+    deadline = time.monotonic() + 30
+    while len(got) < n and time.monotonic() < deadline:
+        b.spin_once(0.1)
+    return [int(g.step) for g in got]
+
+
+def test_a_busy_container_sends_what_readers_outside_get_together_and_in_order(
+    container: ComponentContainer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """While in-process messages are queued (a ping-pong queues one at every round), what
+    goes to readers outside waits, then goes out in publication order: once the first has
+    waited ``_SEND_WITHIN_S``, or once ``_SEND_BYTES`` wait."""
+    from bilinear_aod.graph import runner
+
+    container.add(_Ping, None)
+    container.add(_Pong, None)
+    pubs = [h.publishers['next_view'] for h in container.nodes]
+    sent: list[int] = []  # the order the two writers write in
+    for pub in pubs:
+        monkeypatch.setattr(pub, 'publish_raw', _logging(pub.publish_raw, sent))
+    with dds.Bus('outsider', domain_id=container.bus.domain_id, discovery_range='LOCALHOST') as b:
+        got: list[Any] = []
+        _outside_reader(container, b, got)
+        monkeypatch.setattr(runner, '_SEND_WITHIN_S', 3600.0)
+        container.nodes[0].node.say(0)  # type: ignore[attr-defined]
+        for _ in range(5):
+            assert container.spin_some() == 1 and container._local
+        assert sum(p.published for p in pubs) == 0  # six written, none sent yet
+        monkeypatch.setattr(runner, '_SEND_WITHIN_S', 0.0)
+        container.spin_some()
+        assert sum(p.published for p in pubs) == 7 and sent == list(range(7))
+        assert sorted(_read(b, got, 7)) == list(range(7))
+        # a burst never holds more than _SEND_BYTES: here each sample goes at once
+        monkeypatch.setattr(runner, '_SEND_WITHIN_S', 3600.0)
+        monkeypatch.setattr(runner, '_SEND_BYTES', 1)
+        container.spin_some()
+        assert sum(p.published for p in pubs) == 8 and sent == list(range(8))
+        assert sorted(_read(b, got, 8)) == list(range(8))
+
+
+def test_what_waits_is_sent_before_an_acknowledgement_is_awaited(
+    container: ComponentContainer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from bilinear_aod.graph import runner
+
+    monkeypatch.setattr(runner, '_SEND_WITHIN_S', 3600.0)
+    container.add(_Ping, None)
+    container.add(_Pong, None)
+    ping = container.nodes[0]
+    with dds.Bus('outsider', domain_id=container.bus.domain_id, discovery_range='LOCALHOST') as b:
+        got: list[Any] = []
+        _outside_reader(container, b, got)
+        ping.node.say(0)  # type: ignore[attr-defined]
+        container.spin_some()
+        container.spin_some()  # the pong's answer, and the ping's, wait
+        assert ping.publishers['next_view'].published == 0
+        # what the policy's recorder check does: nothing is acknowledged that was not sent
+        assert ping.node.ports.acked('next_view', 10.0)
+        assert ping.publishers['next_view'].published == 2
+        assert sorted(_read(b, got, 3)) == [0, 1, 2]
+
+
+def test_what_waits_at_close_goes_out(container: ComponentContainer) -> None:
+    talker, _, _ = _nodes(container)
+    with dds.Bus('outsider', domain_id=container.bus.domain_id, discovery_range='LOCALHOST') as b:
+        got: list[Any] = []
+        reader = b.subscribe('next_view', got.append)
+        assert container.nodes[0].publishers['next_view'].wait_for_subscribers(1, 30)
+        assert reader.wait_for_publishers(1, 30)
+        talker.say(9)
+        assert container._outgoing  # written, not sent
+        container.close()
+        assert _read(b, got, 1) == [9]
+        container.close()  # a second time: nothing
+
+
+def test_a_sample_cyclone_refuses_is_counted_and_logged_and_the_rest_go_out(
+    container: ComponentContainer,
+    monkeypatch: pytest.MonkeyPatch,
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    from bilinear_aod.interfaces.errors import WireError
+
+    container.add(_Ping, None)
+    container.add(_Pong, None)
+    pub = container.nodes[0].publishers['next_view']
+    real = pub.publish_raw
+    calls: list[bytes] = []
+
+    def refuse_first(payload: bytes) -> None:
+        calls.append(payload)
+        if len(calls) == 1:
+            raise WireError(NEXT_VIEW, 'Cyclone refused a sample on /aod/next_view (-1)')
+        real(payload)
+
+    monkeypatch.setattr(pub, 'publish_raw', refuse_first)
+    with dds.Bus('outsider', domain_id=container.bus.domain_id, discovery_range='LOCALHOST') as b:
+        got: list[Any] = []
+        _outside_reader(container, b, got)
+        container.nodes[0].node.say(0)  # type: ignore[attr-defined]
+        for _ in range(3):
+            container.spin_some()
+        container.send()
+        assert container.refused == 1 and len(calls) == 2
+        assert 'refused a sample on /aod/next_view (-1) (1 refused so far)' in caplog.text
+        assert sorted(_read(b, got, 3)) == [1, 2, 3]  # the ping's step 0 was refused
 
 
 def test_the_participant_announces_every_hosted_node(container: ComponentContainer) -> None:

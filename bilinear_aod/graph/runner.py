@@ -25,6 +25,7 @@ from typing import Any
 from bilinear_aod.graph.dds import Bus, Publisher, Subscription
 from bilinear_aod.interfaces import NAMESPACE
 from bilinear_aod.interfaces.codec import encode
+from bilinear_aod.interfaces.errors import WireError
 from bilinear_aod.nodes import NODES, NodeLogic, Ports, Wiring, build_node
 from bilinear_aod.nodes.params import build_params, load_params_file, parse_assignments
 
@@ -48,6 +49,14 @@ _OUTSIDE_CHECK_S = 0.05
 _BUSY_POLL_S = 0.001
 """While in-process messages are queued, a container polls DDS at most this often (each poll is
 a WaitSet call, about 8 us, and a view takes three rounds)."""
+_SEND_WITHIN_S = 0.01
+"""While in-process messages are queued, a container of several nodes sends what it writes to
+readers outside the process together, at the latest this long after the first of them (see
+:meth:`ComponentContainer.send`)."""
+_SEND_BYTES = 64 * 1024
+"""... or once this many bytes are waiting: a burst stays well inside a socket's default
+receive buffer (208 KiB on Linux) and a writer's history (KEEP_LAST 10) for the messages a
+loop of 64 px views writes (five of them a view, one of them its 12 KB image)."""
 
 
 def node_class(kind: str) -> type[NodeLogic]:
@@ -126,6 +135,7 @@ class HostedNode:
     ) -> None:
         self.name = name
         """Its node name."""
+        self._container = container
         self.log = logging.getLogger(f'bilinear_aod.node.{name}')
         """Its logger."""
         self.publishers: dict[str, Publisher] = {}
@@ -150,6 +160,7 @@ class HostedNode:
         """The logic."""
 
     def _acked(self, topic: str, timeout_s: float) -> bool:
+        self._container.send()  # what waits to be sent cannot be acknowledged
         pub = self.publishers.get(topic)
         return pub is not None and pub.flush(timeout_s)
 
@@ -217,6 +228,12 @@ class ComponentContainer:
         self._outside: dict[Publisher, float] = {}
         """A publisher -> until when its readers outside the process are taken as there."""
         self._polled_at = 0.0
+        self._outgoing: list[tuple[HostedNode, Publisher, bytes]] = []
+        """Written, not yet sent to DDS: the publishing node, its writer, the CDR."""
+        self._outgoing_since = 0.0
+        self._outgoing_bytes = 0
+        self.refused = 0
+        """Samples Cyclone refused to send (each one logged by its node)."""
 
     def add(self, cls: type[NodeLogic], params: Any, name: str | None = None) -> HostedNode:
         """Build one more node's logic and create its endpoints.
@@ -288,7 +305,41 @@ class ComponentContainer:
         if local:
             self._local.append((hosted, topic, msg, payload))
         if outside:
-            pub.publish_raw(payload)  # type: ignore[arg-type]
+            assert payload is not None
+            if len(self.nodes) == 1:  # a node of its own: at once, as rclpy's publish does
+                self._write(hosted, pub, payload)
+                return
+            if not self._outgoing:
+                self._outgoing_since = time.monotonic()
+            self._outgoing.append((hosted, pub, payload))
+            self._outgoing_bytes += len(payload)
+            if self._outgoing_bytes >= _SEND_BYTES:
+                self.send()
+
+    def send(self) -> None:
+        """Send to DDS, in publication order, what the hosted nodes wrote for readers outside
+        the process.
+
+        A container of several nodes keeps those samples while it has in-process messages to
+        hand over, and sends them together: before it waits for DDS, at the latest
+        :data:`_SEND_WITHIN_S` after the first (or once :data:`_SEND_BYTES` wait), before a
+        node asks whether its readers acknowledged (:attr:`Ports.acked`) and when it closes.
+        Measured in a composed replay on two vCPUs: the first write of a burst costs about
+        65 us (most likely the wake-up of the reader's process, asleep since the last burst)
+        and each write after it 5-15 us, so a burst every few views instead of several every
+        view cut the replay's running time by about a tenth. A node of its own writes at
+        once.
+        """
+        out, self._outgoing, self._outgoing_bytes = self._outgoing, [], 0
+        for hosted, pub, payload in out:
+            self._write(hosted, pub, payload)
+
+    def _write(self, hosted: HostedNode, pub: Publisher, payload: bytes) -> None:
+        try:
+            pub.publish_raw(payload)
+        except WireError as exc:  # counted and logged; the samples after it still go out
+            self.refused += 1
+            hosted.log.error(f'{exc} ({self.refused} refused so far)')
 
     def _read_outside(self, pub: Publisher) -> bool:
         """Whether a reader outside the process is matched with ``pub``.
@@ -344,21 +395,31 @@ class ComponentContainer:
     def spin_some(self, timeout: float = 0.0) -> int:
         """One round of the loop, without ticks: wait up to ``timeout`` seconds for DDS samples
         and run their callbacks, then hand the queued in-process messages over and flush every
-        node. While in-process messages are queued it does not wait, and polls DDS at most
-        every :data:`_BUSY_POLL_S` seconds.
+        node. While in-process messages are queued it does not wait, polls DDS at most every
+        :data:`_BUSY_POLL_S` seconds and keeps what the nodes write for readers outside the
+        process to send it together (:meth:`send`); before it waits, it sends.
 
         :param timeout: seconds.
         :return: DDS samples and in-process messages handed to handlers.
         """
         now = time.monotonic()
         got = 0
+        self._send_due(now)  # what a tick wrote, before the wait
         if not self._local:
             got = self.bus.spin_once(max(timeout, 0.0))
             self._polled_at = time.monotonic()
         elif now - self._polled_at >= _BUSY_POLL_S:
             got = self.bus.spin_once(0.0)
             self._polled_at = now
-        return got + self._settle()
+        handed = self._settle()
+        self._send_due(time.monotonic())
+        return got + handed
+
+    def _send_due(self, now: float) -> None:
+        """Send what waits when nothing in-process is queued (the next round waits for DDS) or
+        when the first waited :data:`_SEND_WITHIN_S`."""
+        if self._outgoing and (not self._local or now - self._outgoing_since >= _SEND_WITHIN_S):
+            self.send()
 
     @property
     def done(self) -> bool:
@@ -413,7 +474,9 @@ class ComponentContainer:
 
     def close(self) -> None:
         """Take what is still queued, close the nodes (the policy first, the recorder last),
-        flush the publishers, close the bus."""
+        send and flush the publishers, close the bus. A second call does nothing."""
+        if self.bus.closed:
+            return
         try:
             # The recorder must not lose what already arrived. The first call may only take
             # the interrupt's guard condition, hence "i > 0".
@@ -427,6 +490,7 @@ class ComponentContainer:
                     if not self._local:  # others, and what they publish in turn
                         break
                     self._settle()
+            self.send()
             deadline = time.monotonic() + _FLUSH_S
             for h in self.nodes:
                 for pub in h.publishers.values():
