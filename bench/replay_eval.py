@@ -141,7 +141,11 @@ def run(scale: Scale, cache: Path) -> list[Row]:
         per_view: dict[str, float] = {}
         if scale != 'tiny':
             starts = [_graph_run(scene_bag, episodes=1, compose=compose)[1] for _ in range(reps)]
-            startup = {n: float(np.median([s[n] for s in starts if n in s])) for n in _NODES}
+            startup = {  # a composed run has a log for its two processes only
+                n: float(np.median([s[n] for s in starts]))
+                for n in _NODES
+                if all(n in s for s in starts)
+            }
             own = 'viewpoint_server' if compose else 'policy'
             per_view = {
                 node: float(
