@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import itertools
+import os
 from pathlib import Path
 import time
 
@@ -55,9 +56,18 @@ def run(scale: Scale, cache: Path) -> list[Row]:
         net = make_qnet('bilinear', (3, 64, 64), 16).eval()
     test = _test_set(cache, pick(scale, 1, 2, 2), pick(scale, 8, 64, 256))
     eager = GreedyPolicy(net, backend='eager')
-    t0 = time.perf_counter()
-    ours = GreedyPolicy(copy.deepcopy(net), backend='onnxruntime')
-    build_s = time.perf_counter() - t0
+    from bilinear_aod.agents.inference import ONNX_CACHE_ENV
+
+    saved = os.environ.pop(ONNX_CACHE_ENV, None)
+    os.environ[ONNX_CACHE_ENV] = 'off'  # the build as a first start pays it: export included
+    try:
+        t0 = time.perf_counter()
+        ours = GreedyPolicy(copy.deepcopy(net), backend='onnxruntime')
+        build_s = time.perf_counter() - t0
+    finally:
+        os.environ.pop(ONNX_CACHE_ENV)
+        if saved is not None:
+            os.environ[ONNX_CACHE_ENV] = saved
     channels_last = copy.deepcopy(net).to(memory_format=torch.channels_last)
 
     def cl_q(obs: np.ndarray) -> np.ndarray:
@@ -102,7 +112,8 @@ def run(scale: Scale, cache: Path) -> list[Row]:
     rows = []
     base = times['eager']
     note = (
-        f'ONNX Runtime {torch.get_num_threads()} thread, built in {build_s:.1f} s; '
+        f'ONNX Runtime {torch.get_num_threads()} thread, built in {build_s:.1f} s without the '
+        'export cache; '
         f'{checks["onnxruntime"]}'
     )
     for q in (50, 99):

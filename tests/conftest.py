@@ -6,6 +6,8 @@ from collections.abc import Iterator
 import os
 from pathlib import Path
 import random
+import shutil
+import tempfile
 from typing import Any
 
 import pytest
@@ -33,6 +35,25 @@ HEAVY_FIRST = (
 with ``--no-loadscope-reorder`` (``scripts/test.sh``) pytest-xdist's ``loadfile`` hands out
 files in collection order, and one of them last would keep one worker busy minutes after the
 other ran out of work (xdist's own order, files with the most tests first, did that)."""
+
+
+_ONNX_CACHE = pytest.StashKey[str]()
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Exported ONNX models go to a folder of this run, not to the user's ``~/.cache``: set
+    before pytest-xdist starts its workers, so that they and the node processes they start
+    share it; removed at the end."""
+    if 'BILINEAR_AOD_ONNX_CACHE' not in os.environ:
+        folder = tempfile.mkdtemp(prefix='bilinear_aod_onnx_')
+        os.environ['BILINEAR_AOD_ONNX_CACHE'] = folder
+        config.stash[_ONNX_CACHE] = folder
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    folder = config.stash.get(_ONNX_CACHE, None)
+    if folder:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

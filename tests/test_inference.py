@@ -92,10 +92,11 @@ def test_the_fast_path_refuses_bad_observations_as_the_eager_one():
         policy.q_values(np.zeros((3, 8, 8), np.uint8))
 
 
-def test_auto_falls_back_to_eager_with_a_warning_when_export_fails(monkeypatch):
+def test_auto_falls_back_to_eager_with_a_warning_when_export_fails(monkeypatch, tmp_path):
     def broken(*args, **kwargs):
         raise RuntimeError('no exporter here')
 
+    monkeypatch.setenv(inference.ONNX_CACHE_ENV, str(tmp_path))  # nothing cached
     monkeypatch.setattr(torch.onnx, 'export', broken)
     net = _net()
     with pytest.warns(UserWarning, match='export failed.*using eager PyTorch'):
@@ -148,3 +149,57 @@ def test_the_check_scales_with_the_q_values_and_guards_the_greedy_action():
         return q
 
     assert 'differ' in _agrees(swapped, eager)  # a different policy is never accepted
+
+
+def _no_export(*args, **kwargs):
+    raise AssertionError('exported although the model is cached')
+
+
+def test_an_exported_model_is_cached_and_taken_from_the_cache(monkeypatch, tmp_path):
+    monkeypatch.setenv(inference.ONNX_CACHE_ENV, str(tmp_path / 'onnx'))
+    net, obs = _net(), _test_set()
+    first = make_q_function(net, 'onnxruntime')
+    (cached,) = (tmp_path / 'onnx').glob('*.onnx')
+    monkeypatch.setattr(inference, '_export_onnx', _no_export)
+    again = make_q_function(net, 'onnxruntime')
+    assert again.backend == 'onnxruntime'
+    np.testing.assert_array_equal(again(obs), first(obs))  # the same model, the same runtime
+    # other weights are another entry (and need an export)
+    monkeypatch.undo()
+    monkeypatch.setenv(inference.ONNX_CACHE_ENV, str(tmp_path / 'onnx'))
+    other = _net()
+    with torch.no_grad():
+        next(other.parameters()).add_(0.5)
+    make_q_function(other, 'onnxruntime')
+    assert len(list((tmp_path / 'onnx').glob('*.onnx'))) == 2 and cached.is_file()
+
+
+def test_a_cached_model_that_is_damaged_or_wrong_is_exported_again(monkeypatch, tmp_path, recwarn):
+    monkeypatch.setenv(inference.ONNX_CACHE_ENV, str(tmp_path))
+    net, other, obs = _net(), _net('linear'), _test_set()
+    make_q_function(net, 'onnxruntime')
+    (cached,) = tmp_path.glob('*.onnx')
+    good = cached.read_bytes()
+    for bad in (good[: len(good) // 2], inference._export_onnx(other)):  # cut short; another net
+        cached.write_bytes(bad)
+        q = make_q_function(net, 'auto')
+        assert q.backend == 'onnxruntime'
+        np.testing.assert_allclose(q(obs), EagerQFunction(net)(obs), rtol=1e-4, atol=1e-5)
+        assert cached.read_bytes() != bad
+    assert not [w for w in recwarn if issubclass(w.category, UserWarning)]
+
+
+def test_the_cache_folder_is_the_environments_or_the_users_or_none(monkeypatch, tmp_path):
+    from pathlib import Path
+
+    monkeypatch.delenv(inference.ONNX_CACHE_ENV, raising=False)
+    assert inference.onnx_cache_dir() == Path.home() / '.cache' / 'bilinear_aod' / 'onnx'
+    monkeypatch.setenv(inference.ONNX_CACHE_ENV, 'off')
+    assert inference.onnx_cache_dir() is None
+    assert make_q_function(_net(), 'onnxruntime').backend == 'onnxruntime'
+    # a folder that cannot be made (a file is in the way) costs the export, nothing else
+    blocker = tmp_path / 'file'
+    blocker.write_text('not a folder')
+    monkeypatch.setenv(inference.ONNX_CACHE_ENV, str(blocker / 'onnx'))
+    assert make_q_function(_net(), 'onnxruntime').backend == 'onnxruntime'
+    assert blocker.read_text() == 'not a folder'

@@ -13,6 +13,12 @@ latency"). :func:`make_q_function` picks the backend:
 - ``'onnxruntime'``: ONNX Runtime or an :class:`InferenceBackendError`;
 - ``'eager'``: the network itself under ``torch.inference_mode``.
 
+Exporting is cheap, but its first call in a process imports the exporter, about a second. The
+exported models are therefore kept in a cache folder (:func:`onnx_cache_dir`), one file per
+network and weights (a SHA-256 of the structure, the weights, the torch version and the export
+settings); a cached model is checked against eager PyTorch like a fresh one, and one that fails
+to load or to agree is exported again.
+
 Every backend maps ``uint8`` ``[B, C, H, W]`` observations to ``float32`` ``[B, n_actions]``
 Q-values. An ONNX Runtime function holds a copy of the weights taken when it was built: use it
 for a trained, fixed network, never for one that is still learning.
@@ -21,8 +27,13 @@ for a trained, fixed network, never for one that is still learning.
 from __future__ import annotations
 
 from collections.abc import Callable
+import contextlib
+import hashlib
 from importlib.util import find_spec
 import io
+import logging
+import os
+from pathlib import Path
 from typing import Literal, Protocol, get_args
 import warnings
 
@@ -37,11 +48,21 @@ __all__ = [
     'Backend',
     'EagerQFunction',
     'InferenceBackendError',
+    'ONNX_CACHE_ENV',
     'OnnxQFunction',
     'QFunction',
     'make_q_function',
+    'onnx_cache_dir',
     'probe_observations',
 ]
+
+ONNX_CACHE_ENV = 'BILINEAR_AOD_ONNX_CACHE'
+"""Environment variable naming the folder of exported ONNX models; ``off`` (or empty): export
+every time, cache nothing."""
+_OPSET = 17
+_EXPORT_VERSION = 1
+"""Part of a cached model's key: raise it when :func:`_export_onnx` changes what it writes."""
+_log = logging.getLogger(__name__)
 
 Backend = Literal['auto', 'onnxruntime', 'eager']
 """Where Q-values are computed (see the module docstring)."""
@@ -120,12 +141,15 @@ class OnnxQFunction:
     :param net: the Q-network; exported in eval mode (it has no dropout or batch norm).
     :param threads: intra-op threads of the session; ``None``: ``torch.get_num_threads()``, so
         that a node limited to one torch thread stays on one.
+    :param model: the network already exported to ONNX (``None``: export it now).
     :raises InferenceBackendError: if ``onnxruntime`` is missing or export or loading fails.
     """
 
     backend = 'onnxruntime'
 
-    def __init__(self, net: DuelingQNet, threads: int | None = None) -> None:
+    def __init__(
+        self, net: DuelingQNet, threads: int | None = None, model: bytes | None = None
+    ) -> None:
         try:
             import onnxruntime as ort
         except ImportError as exc:
@@ -135,7 +159,8 @@ class OnnxQFunction:
         self.threads = int(threads) if threads is not None else torch.get_num_threads()
         if self.threads < 1:
             raise ValueError(f'threads must be positive, got {self.threads}')
-        model = _export_onnx(net)
+        if model is None:
+            model = _export_onnx(net)
         options = ort.SessionOptions()
         options.intra_op_num_threads = self.threads
         options.inter_op_num_threads = 1
@@ -183,13 +208,87 @@ def _export_onnx(net: DuelingQNet) -> bytes:
                 input_names=['obs'],
                 output_names=['q'],
                 dynamic_axes={'obs': {0: 'batch'}, 'q': {0: 'batch'}},
-                opset_version=17,
+                opset_version=_OPSET,
             )
     except Exception as exc:  # the exporter raises many types; all mean "no ONNX model"
         raise InferenceBackendError('onnxruntime', f'export failed: {exc!r}'[:500]) from exc
     finally:
         net.train(was_training)
     return buffer.getvalue()
+
+
+def onnx_cache_dir() -> Path | None:
+    """The folder of exported ONNX models: ``$BILINEAR_AOD_ONNX_CACHE`` when set (``off`` or
+    empty: none), else ``~/.cache/bilinear_aod/onnx``.
+
+    :return: the folder (it may not exist yet), or ``None`` for no cache.
+    """
+    value = os.environ.get(ONNX_CACHE_ENV)
+    if value is None:
+        return Path.home() / '.cache' / 'bilinear_aod' / 'onnx'
+    if value.strip().lower() in ('', 'off'):
+        return None
+    return Path(value)
+
+
+def _model_key(net: DuelingQNet) -> str:
+    """What a cached export is named by: the network's structure and weights, and what the
+    export depends on."""
+    digest = hashlib.sha256(
+        f'{_EXPORT_VERSION}/{torch.__version__}/{_OPSET}/{net.obs_shape}/{net!r}'.encode()
+    )
+    for name, tensor in net.state_dict().items():
+        flat = tensor.detach().cpu().contiguous().reshape(-1)
+        digest.update(f'{name}/{flat.dtype}/{tuple(tensor.shape)}'.encode())
+        digest.update(flat.view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()
+
+
+def _onnx_model(net: DuelingQNet, *, read: bool = True) -> tuple[bytes, Path | None]:
+    """The network as ONNX bytes, from the cache or exported now (and then cached).
+
+    :param net: the network.
+    :param read: take a cached model if there is one (else export, and replace it).
+    :return: the bytes, and the cache file they were read from (``None`` when exported).
+    """
+    folder = onnx_cache_dir()
+    path = None if folder is None else folder / f'{_model_key(net)}.onnx'
+    if path is not None and read:
+        with contextlib.suppress(OSError):
+            return path.read_bytes(), path
+    model = _export_onnx(net)
+    if path is not None:
+        tmp = path.with_name(f'.{path.name}.{os.getpid()}.tmp')
+        try:  # a whole file or none, whoever else writes the same entry
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp.write_bytes(model)
+            os.replace(tmp, path)
+        except OSError as exc:  # a cache that cannot be written costs the export, nothing else
+            _log.debug('cannot cache the exported model in %s: %s', path.parent, exc)
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+    return model, None
+
+
+def _checked_onnx(net: DuelingQNet, eager: EagerQFunction, threads: int | None) -> OnnxQFunction:
+    """An ONNX Runtime function that agrees with eager PyTorch; a cached model that does not
+    load or agree is exported again, once."""
+    model, cached = _onnx_model(net)
+    try:
+        return _agreeing(OnnxQFunction(net, threads, model), eager)
+    except InferenceBackendError:
+        if cached is None:
+            raise
+        _log.info('the cached ONNX model %s does not serve; exporting again', cached)
+    model, _ = _onnx_model(net, read=False)
+    return _agreeing(OnnxQFunction(net, threads, model), eager)
+
+
+def _agreeing(fast: OnnxQFunction, eager: EagerQFunction) -> OnnxQFunction:
+    problem = _agrees(fast, eager)
+    if problem:
+        raise InferenceBackendError('onnxruntime', problem)
+    return fast
 
 
 def probe_observations(obs_shape: tuple[int, ...], n: int = 8, seed: int = 0) -> np.ndarray:
@@ -265,10 +364,7 @@ def make_q_function(
             raise InferenceBackendError(
                 'onnxruntime', f'the network runs on {eager.device}, ONNX Runtime on the CPU'
             )
-        fast = OnnxQFunction(net, threads)
-        problem = _agrees(fast, eager)
-        if problem:
-            raise InferenceBackendError('onnxruntime', problem)
+        fast = _checked_onnx(net, eager, threads)
     except InferenceBackendError as exc:
         if backend == 'onnxruntime':
             raise
