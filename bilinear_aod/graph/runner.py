@@ -328,7 +328,8 @@ class ComponentContainer:
         65 us (most likely the wake-up of the reader's process, asleep since the last burst)
         and each write after it 5-15 us, so a burst every few views instead of several every
         view cut the replay's running time by about a tenth. A node of its own writes at
-        once.
+        once. What waits is lost if the process is killed (SIGKILL), as is what DDS has not
+        delivered yet; a stop by signal closes the container, which sends it.
         """
         out, self._outgoing, self._outgoing_bytes = self._outgoing, [], 0
         for hosted, pub, payload in out:
