@@ -54,6 +54,7 @@ def pytest_unconfigure(config: pytest.Config) -> None:
     folder = config.stash.get(_ONNX_CACHE, None)
     if folder:
         shutil.rmtree(folder, ignore_errors=True)
+        os.environ.pop('BILINEAR_AOD_ONNX_CACHE', None)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

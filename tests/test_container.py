@@ -180,6 +180,7 @@ def test_a_reader_outside_is_written_to_from_its_match_on_and_dropped_after_it_l
     talker = container.nodes[0]
     pub = talker.publishers['next_view']
     talker.node.say(0)  # type: ignore[attr-defined]
+    container.spin_some()
     assert pub.published == 0  # nobody outside
     with dds.Bus('outsider', domain_id=container.bus.domain_id, discovery_range='LOCALHOST') as b:
         got: list[Any] = []
@@ -201,8 +202,8 @@ def test_a_reader_outside_is_written_to_from_its_match_on_and_dropped_after_it_l
     assert pub.matched() == 0
     time.sleep(2 * runner._OUTSIDE_CHECK_S)  # the last yes has expired
     talker.node.say(4)  # type: ignore[attr-defined]
-    assert pub.published == 3
     container.spin_some()
+    assert pub.published == 3  # nothing was sent to the reader that left
     assert [x.step for x in container.nodes[1].node.heard] == [0, 1, 2, 3, 4]  # type: ignore[attr-defined]
 
 
@@ -243,7 +244,8 @@ class _Pong(_Echo):
 
 
 def _outside_reader(container: ComponentContainer, b: dds.Bus, got: list[Any]) -> None:
-    reader = b.subscribe('next_view', got.append)
+    # deep enough to keep every sample a test sends before it reads
+    reader = b.subscribe('next_view', got.append, depth=1000)
     for h in container.nodes:
         assert h.publishers['next_view'].wait_for_subscribers(1, 30)
     assert reader.wait_for_publishers(len(container.nodes), 30)
@@ -318,6 +320,36 @@ def test_what_waits_is_sent_before_an_acknowledgement_is_awaited(
         assert ping.node.ports.acked('next_view', 10.0)
         assert ping.publishers['next_view'].published == 2
         assert sorted(_read(b, got, 3)) == [0, 1, 2]
+
+
+def test_what_waits_still_goes_out_when_closing_fails(
+    container: ComponentContainer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from bilinear_aod.graph import runner
+
+    monkeypatch.setattr(runner, '_SEND_WITHIN_S', 3600.0)
+    container.add(_Ping, None)
+    container.add(_Pong, None)
+    ping = container.nodes[0]
+    with dds.Bus('outsider', domain_id=container.bus.domain_id, discovery_range='LOCALHOST') as b:
+        got: list[Any] = []
+        _outside_reader(container, b, got)
+        ping.node.say(0)  # type: ignore[attr-defined]
+        container.spin_some()
+        container.spin_some()
+        assert ping.publishers['next_view'].published == 0
+
+        def broken() -> None:
+            raise RuntimeError('a node that cannot close')
+
+        monkeypatch.setattr(ping.node, 'close', broken)
+        with pytest.raises(RuntimeError, match='cannot close'):
+            container.close()
+        sent = container.nodes[0].publishers['next_view'].published
+        sent += container.nodes[1].publishers['next_view'].published
+        # the ping-pong went on while closing; every step of it reached the reader
+        assert sent > 3 and container.bus.closed
+        assert sorted(_read(b, got, sent)) == list(range(sent))
 
 
 def test_what_waits_at_close_goes_out(container: ComponentContainer) -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -180,7 +182,8 @@ def test_a_cached_model_that_is_damaged_or_wrong_is_exported_again(monkeypatch, 
     make_q_function(net, 'onnxruntime')
     (cached,) = tmp_path.glob('*.onnx')
     good = cached.read_bytes()
-    for bad in (good[: len(good) // 2], inference._export_onnx(other)):  # cut short; another net
+    # cut short; another network's model; a model that loads but does not run on uint8
+    for bad in (good[: len(good) // 2], inference._export_onnx(other), _float_input_model()):
         cached.write_bytes(bad)
         q = make_q_function(net, 'auto')
         assert q.backend == 'onnxruntime'
@@ -203,3 +206,32 @@ def test_the_cache_folder_is_the_environments_or_the_users_or_none(monkeypatch, 
     monkeypatch.setenv(inference.ONNX_CACHE_ENV, str(blocker / 'onnx'))
     assert make_q_function(_net(), 'onnxruntime').backend == 'onnxruntime'
     assert blocker.read_text() == 'not a folder'
+
+
+def _float_input_model() -> bytes:
+    import io
+
+    class _FloatIn(torch.nn.Module):
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            return x.reshape(x.shape[0], -1)[:, :16]
+
+    buffer = io.BytesIO()
+    probe = torch.zeros(1, *SHAPE)
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore')
+        torch.onnx.export(
+            _FloatIn(), (probe,), buffer, dynamo=False, input_names=['obs'],
+            output_names=['q'], dynamic_axes={'obs': {0: 'batch'}, 'q': {0: 'batch'}},
+        )  # fmt: skip
+    return buffer.getvalue()
+
+
+def test_the_cache_key_covers_the_configuration_and_the_weights():
+    key = inference._model_key
+    assert key(_net()) == key(_net())
+    # the same weights (same seed), another setting that is in no weight
+    assert key(_net(sqrt_eps=1e-3)) != key(_net(sqrt_eps=1e-4))
+    other = _net()
+    with torch.no_grad():
+        next(other.parameters()).view(-1)[0] += 1e-6
+    assert key(other) != key(_net())

@@ -28,12 +28,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 import contextlib
+import functools
 import hashlib
 from importlib.util import find_spec
 import io
 import logging
 import os
 from pathlib import Path
+import tempfile
 from typing import Literal, Protocol, get_args
 import warnings
 
@@ -231,12 +233,29 @@ def onnx_cache_dir() -> Path | None:
     return Path(value)
 
 
+@functools.cache
+def _code_digest() -> bytes:
+    """A digest of the code an export depends on: the network modules and this one."""
+    import bilinear_aod.nets as nets
+
+    digest = hashlib.sha256()
+    for path in sorted(Path(nets.__file__).parent.glob('*.py')) + [Path(__file__)]:
+        digest.update(path.read_bytes())
+    return digest.digest()
+
+
 def _model_key(net: DuelingQNet) -> str:
-    """What a cached export is named by: the network's structure and weights, and what the
-    export depends on."""
-    digest = hashlib.sha256(
-        f'{_EXPORT_VERSION}/{torch.__version__}/{_OPSET}/{net.obs_shape}/{net!r}'.encode()
+    """What a cached export is named by: the network's class, configuration, structure and
+    weights, and what the export depends on (its code, torch's version, the settings)."""
+    from bilinear_aod import __version__
+
+    head = (
+        f'{_EXPORT_VERSION}/{__version__}/{torch.__version__}/{_OPSET}/'
+        f'{type(net).__module__}.{type(net).__qualname__}/{getattr(net, "config", None)!r}/'
+        f'{net.obs_shape}/{net!r}'
     )
+    digest = hashlib.sha256(head.encode())
+    digest.update(_code_digest())
     for name, tensor in net.state_dict().items():
         flat = tensor.detach().cpu().contiguous().reshape(-1)
         digest.update(f'{name}/{flat.dtype}/{tuple(tensor.shape)}'.encode())
@@ -258,16 +277,24 @@ def _onnx_model(net: DuelingQNet, *, read: bool = True) -> tuple[bytes, Path | N
             return path.read_bytes(), path
     model = _export_onnx(net)
     if path is not None:
-        tmp = path.with_name(f'.{path.name}.{os.getpid()}.tmp')
-        try:  # a whole file or none, whoever else writes the same entry
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp.write_bytes(model)
-            os.replace(tmp, path)
-        except OSError as exc:  # a cache that cannot be written costs the export, nothing else
-            _log.debug('cannot cache the exported model in %s: %s', path.parent, exc)
-            with contextlib.suppress(OSError):
-                tmp.unlink()
+        _store(path, model)
     return model, None
+
+
+def _store(path: Path, model: bytes) -> None:
+    """Write a cache entry whole or not at all, whoever else writes the same one."""
+    tmp: str | None = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f'.{path.stem}.', suffix='.tmp')
+        with os.fdopen(fd, 'wb') as f:
+            f.write(model)
+        os.replace(tmp, path)
+    except OSError as exc:  # a cache that cannot be written costs the export, nothing else
+        _log.debug('cannot cache the exported model in %s: %s', path.parent, exc)
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
 
 
 def _checked_onnx(net: DuelingQNet, eager: EagerQFunction, threads: int | None) -> OnnxQFunction:
@@ -285,7 +312,10 @@ def _checked_onnx(net: DuelingQNet, eager: EagerQFunction, threads: int | None) 
 
 
 def _agreeing(fast: OnnxQFunction, eager: EagerQFunction) -> OnnxQFunction:
-    problem = _agrees(fast, eager)
+    try:
+        problem = _agrees(fast, eager)
+    except Exception as exc:  # ONNX Runtime raises its own types: the model does not run
+        raise InferenceBackendError('onnxruntime', f'{type(exc).__name__}: {exc}'[:500]) from exc
     if problem:
         raise InferenceBackendError('onnxruntime', problem)
     return fast

@@ -502,6 +502,11 @@ class ComponentContainer:
                     if not acked:  # e.g. a reader of a killed process that has not expired
                         self.log.warning(f'not every reader acknowledged {pub.topic} in time')
         finally:
+            if self._outgoing:  # closing failed part way: what the nodes wrote still goes
+                try:
+                    self.send()
+                except Exception:  # the bus must close whatever happens
+                    self.log.exception('sending what waited at close failed')
             self.bus.close()
 
 
