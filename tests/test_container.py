@@ -300,22 +300,30 @@ def test_a_busy_container_sends_what_readers_outside_get_together_and_in_order(
         assert sorted(_read(b, got, 8)) == list(range(8))
 
 
-def test_what_waits_is_sent_before_an_acknowledgement_is_awaited(
-    container: ComponentContainer, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def _held_ping_pong(
+    container: ComponentContainer, monkeypatch: pytest.MonkeyPatch, b: dds.Bus, got: list[Any]
+) -> Any:
+    """A ping-pong whose three first steps wait to be sent (no deadline comes); the ping."""
     from bilinear_aod.graph import runner
 
     monkeypatch.setattr(runner, '_SEND_WITHIN_S', 3600.0)
     container.add(_Ping, None)
     container.add(_Pong, None)
     ping = container.nodes[0]
+    _outside_reader(container, b, got)
+    ping.node.say(0)  # type: ignore[attr-defined]
+    container.spin_some()
+    container.spin_some()  # the pong's answer, and the ping's, wait
+    assert ping.publishers['next_view'].published == 0
+    return ping
+
+
+def test_what_waits_is_sent_before_an_acknowledgement_is_awaited(
+    container: ComponentContainer, monkeypatch: pytest.MonkeyPatch
+) -> None:
     with dds.Bus('outsider', domain_id=container.bus.domain_id, discovery_range='LOCALHOST') as b:
         got: list[Any] = []
-        _outside_reader(container, b, got)
-        ping.node.say(0)  # type: ignore[attr-defined]
-        container.spin_some()
-        container.spin_some()  # the pong's answer, and the ping's, wait
-        assert ping.publishers['next_view'].published == 0
+        ping = _held_ping_pong(container, monkeypatch, b, got)
         # what the policy's recorder check does: nothing is acknowledged that was not sent
         assert ping.node.ports.acked('next_view', 10.0)
         assert ping.publishers['next_view'].published == 2
@@ -325,19 +333,9 @@ def test_what_waits_is_sent_before_an_acknowledgement_is_awaited(
 def test_what_waits_still_goes_out_when_closing_fails(
     container: ComponentContainer, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from bilinear_aod.graph import runner
-
-    monkeypatch.setattr(runner, '_SEND_WITHIN_S', 3600.0)
-    container.add(_Ping, None)
-    container.add(_Pong, None)
-    ping = container.nodes[0]
     with dds.Bus('outsider', domain_id=container.bus.domain_id, discovery_range='LOCALHOST') as b:
         got: list[Any] = []
-        _outside_reader(container, b, got)
-        ping.node.say(0)  # type: ignore[attr-defined]
-        container.spin_some()
-        container.spin_some()
-        assert ping.publishers['next_view'].published == 0
+        ping = _held_ping_pong(container, monkeypatch, b, got)
 
         def broken() -> None:
             raise RuntimeError('a node that cannot close')
