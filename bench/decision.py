@@ -16,6 +16,7 @@ import itertools
 import os
 from pathlib import Path
 import time
+from unittest import mock
 
 import numpy as np
 import torch
@@ -58,16 +59,11 @@ def run(scale: Scale, cache: Path) -> list[Row]:
     eager = GreedyPolicy(net, backend='eager')
     from bilinear_aod.agents.inference import ONNX_CACHE_ENV
 
-    saved = os.environ.pop(ONNX_CACHE_ENV, None)
-    os.environ[ONNX_CACHE_ENV] = 'off'  # the build as a first start pays it: export included
-    try:
+    # the build as a first start pays it: export included
+    with mock.patch.dict(os.environ, {ONNX_CACHE_ENV: 'off'}):
         t0 = time.perf_counter()
         ours = GreedyPolicy(copy.deepcopy(net), backend='onnxruntime')
         build_s = time.perf_counter() - t0
-    finally:
-        os.environ.pop(ONNX_CACHE_ENV)
-        if saved is not None:
-            os.environ[ONNX_CACHE_ENV] = saved
     channels_last = copy.deepcopy(net).to(memory_format=torch.channels_last)
 
     def cl_q(obs: np.ndarray) -> np.ndarray:
